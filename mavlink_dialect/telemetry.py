@@ -1,0 +1,102 @@
+"""A vehicle's kinematic state <-> LOCAL_POSITION_NED and ATTITUDE.
+
+This is everything a companion learns about its own vehicle, so the plant
+and the companion share one definition:
+
+* ``LOCAL_POSITION_NED``: position and the velocity
+  ``v (cos g cos chi, cos g sin chi, -sin g)`` in NED.
+* ``ATTITUDE``: the velocity frame as the body frame (the kinematic model has
+  no angle of attack, sideslip or bank): roll 0, pitch = gamma, yaw = chi
+  wrapped to (-pi, pi]; body rates of that frame, ``p = -chidot sin g``,
+  ``q = gammadot``, ``r = chidot cos g``.
+* Both carry ``time_boot_ms``, the vehicle's time since boot (simulation time
+  in the SITL). In lockstep a companion answers with a setpoint stamped with
+  the same ``time_boot_ms``.
+
+Speed comes from the velocity vector; course and flight-path angle come from
+ATTITUDE, because they stay defined at zero speed (the paper's cases start
+at v = 0).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mavlink_dialect.codec import MavMessage
+from mavlink_dialect.generated import formation as mavlink
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle into (-pi, pi]."""
+    wrapped = math.remainder(angle_rad, math.tau)
+    return math.pi if wrapped == -math.pi else wrapped
+
+
+def time_boot_ms(time_s: float) -> int:
+    """A time in seconds as MAVLink's ``time_boot_ms`` (rounded, 32 bits)."""
+    return round(time_s * 1000.0) & 0xFFFFFFFF
+
+
+@dataclass(frozen=True, slots=True)
+class OwnState:
+    """A vehicle's state as its telemetry tells it, all in NED."""
+
+    time_boot_ms: int
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    speed_m_s: float
+    chi_rad: float
+    """Course (flight-path yaw), from ATTITUDE.yaw."""
+    gamma_rad: float
+    """Flight-path angle, positive climbing, from ATTITUDE.pitch."""
+
+
+def local_position_ned_message(
+    time_ms: int,
+    pos_ned_m: tuple[float, float, float],
+    speed_m_s: float,
+    chi_rad: float,
+    gamma_rad: float,
+) -> MavMessage:
+    cg = math.cos(gamma_rad)
+    return mavlink.MAVLink_local_position_ned_message(
+        time_ms,
+        pos_ned_m[0],
+        pos_ned_m[1],
+        pos_ned_m[2],
+        speed_m_s * cg * math.cos(chi_rad),
+        speed_m_s * cg * math.sin(chi_rad),
+        -speed_m_s * math.sin(gamma_rad),
+    )
+
+
+def attitude_message(
+    time_ms: int, chi_rad: float, gamma_rad: float, chi_rate_rad_s: float, gamma_rate_rad_s: float
+) -> MavMessage:
+    return mavlink.MAVLink_attitude_message(
+        time_ms,
+        0.0,
+        gamma_rad,
+        wrap_pi(chi_rad),
+        -chi_rate_rad_s * math.sin(gamma_rad),
+        gamma_rate_rad_s,
+        chi_rate_rad_s * math.cos(gamma_rad),
+    )
+
+
+def own_state(local_position: MavMessage, attitude: MavMessage) -> OwnState:
+    """Combine one LOCAL_POSITION_NED and one ATTITUDE into a state.
+
+    The caller pairs messages of the same ``time_boot_ms``; the state carries
+    LOCAL_POSITION_NED's.
+    """
+    vel = (float(local_position.vx), float(local_position.vy), float(local_position.vz))
+    return OwnState(
+        time_boot_ms=int(local_position.time_boot_ms),
+        pos_ned_m=(float(local_position.x), float(local_position.y), float(local_position.z)),
+        vel_ned_m_s=vel,
+        speed_m_s=math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2),
+        chi_rad=float(attitude.yaw),
+        gamma_rad=float(attitude.pitch),
+    )
