@@ -1,10 +1,71 @@
-"""The ``formation`` command and its subcommands."""
+"""The ``formation`` command and its subcommands.
+
+Each subcommand imports only what it needs (a companion beside a real
+autopilot never loads the simulator). Configuration problems end the
+command with one line on stderr and exit status 2, before anything starts.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from formation.config_loading import ConfigError
+from mavlink_dialect.config_base import Address
+
+EXIT_CONFIG = 2
+
+
+def parse_udpout(text: str) -> Address:
+    """``udpout:HOST:PORT`` as an address."""
+    scheme, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme != "udpout" or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"--gcs: expected udpout:HOST:PORT, got {text!r}")
+    return Address(host=host, port=int(port))
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if getattr(args, "seed", None) is not None:
+        out["seed"] = args.seed
+    if getattr(args, "duration", None) is not None:
+        out["duration_s"] = args.duration
+    return out
+
+
+def _add_clock(parser: argparse.ArgumentParser) -> None:
+    clock = parser.add_mutually_exclusive_group()
+    clock.add_argument(
+        "--lockstep", dest="lockstep", action="store_true", default=True, help="(default)"
+    )
+    clock.add_argument("--realtime", dest="lockstep", action="store_false")
+
+
+def _add_overrides(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--duration", type=float, metavar="S", help="override duration_s")
+
+
+def cmd_plant(args: argparse.Namespace) -> int:
+    from formation.scenario import load_scenario, plant_config
+    from sitl_plant.runner import PlantRunner, PlantStartError
+
+    scenario = load_scenario(Path(args.scenario), _overrides(args))
+    gcs = parse_udpout(args.gcs) if args.gcs else None
+    config = plant_config(scenario, gcs)
+    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-plant"
+    runner = PlantRunner(
+        config, out, lockstep=args.lockstep, progress=sys.stdout if args.progress else None
+    )
+    try:
+        return runner.run()
+    except PlantStartError as exc:
+        print(f"formation plant: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -12,14 +73,28 @@ def build_parser() -> argparse.ArgumentParser:
         prog="formation",
         description="MAVLink SITL of vision-based fixed-wing UAV formations.",
     )
-    parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    plant = sub.add_parser("plant", help="run the simulated world and its autopilots")
+    plant.add_argument("--scenario", required=True, metavar="FILE")
+    _add_clock(plant)
+    plant.add_argument("--out", metavar="DIR", help="run directory (default runs/NAME-plant)")
+    plant.add_argument("--gcs", metavar="udpout:HOST:PORT", help="ground-station link")
+    plant.add_argument("--progress", action="store_true", help="print progress lines")
+    _add_overrides(plant)
+    plant.set_defaults(func=cmd_plant)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    parser.parse_args(argv)
-    return 0
+    args = parser.parse_args(argv)
+    func: Callable[[argparse.Namespace], int] = args.func
+    try:
+        return func(args)
+    except ConfigError as exc:
+        print(f"formation {args.command}: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
 
 
 if __name__ == "__main__":

@@ -1,0 +1,158 @@
+"""Typed, validated configuration of one companion computer.
+
+This is all a companion knows: its own vehicle's system id and limits, whom
+it follows and where (or the desired path, for the leader), its estimator
+and controller settings, and where its autopilot and camera are on the
+network. ``formation companion --config FILE`` reads it from YAML for use
+beside a real autopilot; ``formation/scenario.py`` derives it from a
+scenario for the simulated formation.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from mavlink_dialect import ports
+from mavlink_dialect.config_base import (
+    Address,
+    Model,
+    NonNegativeVec3,
+    PositiveVec3,
+    SystemId,
+    Vec3,
+)
+
+
+class Term(Model):
+    """``amplitude * sin(wavenumber * s + phase)`` (or cos)."""
+
+    amplitude: float
+    wavenumber: float
+    """Per unit of the series' argument (1/m for g(x), 1/s for f(t))."""
+    phase_rad: float = 0.0
+
+
+class SeriesConfig(Model):
+    """``sum(poly[i] s^i) + sum(sin terms) + sum(cos terms)``."""
+
+    poly: tuple[float, ...] = ()
+    sin: tuple[Term, ...] = ()
+    cos: tuple[Term, ...] = ()
+
+
+class PathConfig(Model):
+    """Desired trajectory of paper Eq. (18): x_d = f(t), y_d = g(x_d), z_d = h(x_d), NED metres."""
+
+    x_of_t: SeriesConfig
+    y_of_x: SeriesConfig
+    z_of_x: SeriesConfig
+
+
+class OuterLoopConfig(Model):
+    """Eq. (33): u = v_ref - a tanh(rho e)."""
+
+    a: PositiveVec3 = (1.5, 1.5, 1.5)
+    """m/s."""
+    rho: PositiveVec3 = (1.0, 1.0, 1.0)
+    """1/m."""
+
+
+class InnerLoopConfig(Model):
+    """Eqs. (36)-(38); index 1 with s_v, 2 with s_gamma, 3 with s_chi."""
+
+    k: NonNegativeVec3 = (2.0, 2.0, 2.0)
+    tau: NonNegativeVec3 = (0.05, 0.05, 0.05)
+    b: NonNegativeVec3 = (0.5, 0.5, 0.5)
+    rho: PositiveVec3 = (5.0, 5.0, 5.0)
+    """rho4, rho5, rho6."""
+    boundary_layer: float | None = Field(default=None, gt=0)
+    """None: the paper's sign(); phi: sign(s) replaced by clip(s / phi, -1, 1)."""
+
+
+class DifferentiatorConfig(Model):
+    """Eq. (11)."""
+
+    form: Literal["paper", "critical"] = "paper"
+    """``paper``: x2dot = -2R^2 (x1 - n) - R x2; ``critical``: -R^2 (x1 - n) - 2R x2."""
+    R: float = Field(default=20.0, gt=0)
+    """rad/s."""
+    initial: Literal["zero", "first_input"] = "zero"
+    """The paper starts at x1 = x2 = 0; ``first_input`` starts x1 at the first input."""
+
+
+class ControllerConfig(Model):
+    outer: OuterLoopConfig = Field(default_factory=OuterLoopConfig)
+    inner: InnerLoopConfig = Field(default_factory=InnerLoopConfig)
+    differentiator: DifferentiatorConfig = Field(default_factory=DifferentiatorConfig)
+
+
+class EstimatorConfig(Model):
+    process_model: Literal["constant_velocity"] = "constant_velocity"
+    accel_sigma_m_s2: float = Field(default=2.0, gt=0)
+    """White-acceleration process noise of the reference's motion."""
+    initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0)
+    """1-sigma of the reference's velocity when the filter starts from one detection."""
+    gate_nis: float = Field(default=16.27, gt=0)
+    """Measurements with a larger normalised innovation squared are rejected (3 dof, 99.9%)."""
+    reinit_after_rejections: int = Field(default=10, ge=1)
+    """Restart the filter from the next detection after this many rejections in a row."""
+    coast_time_s: float = Field(default=1.0, ge=0)
+    """After the last detection, track the prediction this long, then fly level."""
+
+
+class VehicleLimits(Model):
+    """What the companion knows of its vehicle's flight envelope."""
+
+    a_max_m_s2: PositiveVec3 = (5.0, 5.0, 5.0)
+    """Eq. (2) bounds of (a_x, a_y, a_z)."""
+    v_min_m_s: float = Field(default=0.5, gt=0)
+    """Speed guard: V = max(v, v_min) in Eqs. (37)-(38)."""
+    cruise_speed_m_s: float = Field(default=1.5, gt=0)
+    """Speed of level flight before the reference is seen and after it is lost."""
+
+
+class CompanionNetwork(Model):
+    autopilot: Address = Field(
+        default_factory=lambda: Address(host=ports.DEFAULT_HOST, port=ports.LINK_BASE_PORT)
+    )
+    """Where the autopilot's MAVLink link listens (the companion sends there first)."""
+    camera_listen: Address = Field(
+        default_factory=lambda: Address(host=ports.DEFAULT_HOST, port=ports.CAMERA_BASE_PORT)
+    )
+    """Where the companion receives camera packets."""
+
+
+class CompanionConfig(Model):
+    """One companion computer."""
+
+    sysid: SystemId
+    """System id of its own vehicle."""
+    role: Literal["leader", "follower"]
+    reference_sysid: SystemId | None = None
+    """Followers: the neighbour it keeps formation on."""
+    offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    """Followers: where to fly relative to the reference, NED metres."""
+    path: PathConfig | None = None
+    """Leader: the desired trajectory."""
+    control_period_s: float = Field(default=0.01, gt=0, le=1.0)
+    """Control step; also the step of the differentiators."""
+    lockstep: bool = False
+    """Answer every telemetry step with exactly one setpoint stamped with its time."""
+    engage: bool = True
+    """Ask the autopilot for offboard mode and arming until it acknowledges."""
+    limits: VehicleLimits = Field(default_factory=VehicleLimits)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
+    network: CompanionNetwork = Field(default_factory=CompanionNetwork)
+
+    @model_validator(mode="after")
+    def _role(self) -> CompanionConfig:
+        if self.role == "leader" and self.path is None:
+            raise ValueError("a leader needs a path")
+        if self.role == "follower" and self.reference_sysid is None:
+            raise ValueError("a follower needs a reference_sysid")
+        if self.reference_sysid == self.sysid:
+            raise ValueError("a UAV cannot follow itself")
+        return self

@@ -1,0 +1,72 @@
+"""Reading YAML configuration at the edge: one clear line per problem, never a traceback.
+
+Every problem -- a missing or unreadable file, text that is not YAML, a
+document that is not a mapping, an unknown key, a wrong type, an impossible
+value -- becomes a ``ConfigError`` whose message names the file, the key
+path (``vehicles[2].reference_sysid``) and the problem.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from pydantic import BaseModel, ValidationError
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class ConfigError(Exception):
+    """A configuration problem, with a one-line message for the user."""
+
+
+def load_mapping(path: Path) -> dict[str, Any]:
+    """The YAML document in ``path``, which must be a mapping."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "cannot be parsed"
+        raise ConfigError(f"{path}: not valid YAML{where}: {problem}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of keys at the top level")
+    return {key: _tuples(value) for key, value in data.items()}
+
+
+def _tuples(value: Any) -> Any:
+    """YAML sequences as tuples: configuration models are frozen and strict."""
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
+
+
+def key_path(loc: tuple[int | str, ...]) -> str:
+    """``('vehicles', 2, 'sysid')`` -> ``vehicles[2].sysid``."""
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out
+
+
+def validate(model: type[M], data: dict[str, Any], source: str) -> M:
+    """Validate ``data`` as ``model`` or raise a one-line ``ConfigError``."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        message = str(first["msg"]).removeprefix("Value error, ")
+        where = key_path(tuple(first["loc"]))
+        more = len(exc.errors()) - 1
+        suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
+        location = f"{where}: " if where else ""
+        raise ConfigError(f"{source}: {location}{message}{suffix}") from None

@@ -1,0 +1,259 @@
+"""Scenario files: a whole formation -- world, vehicles, cameras, companions -- in one YAML.
+
+``load_scenario`` validates everything before anything starts: unknown
+keys, wrong types, missing values and impossible values (a negative step,
+NaN, a reference to a UAV that does not exist, a cycle in who follows whom,
+two vehicles on one port) are refused with the key path. From a valid
+scenario, ``plant_config`` and ``companion_config`` derive what each process
+needs. The vehicle index (0-based, the order of ``vehicles``) fixes the
+default ports: link ``link_base_port + index``, camera
+``camera_base_port + index``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, model_validator
+
+from companion.config import (
+    CompanionConfig,
+    CompanionNetwork,
+    ControllerConfig,
+    EstimatorConfig,
+    PathConfig,
+    VehicleLimits,
+)
+from formation.config_loading import ConfigError, load_mapping, validate
+from mavlink_dialect import ports
+from mavlink_dialect.config_base import Address, Model, Port, SystemId, Vec3
+from sitl_plant.config import (
+    CameraConfig,
+    HomeConfig,
+    InitialState,
+    LockstepConfig,
+    PlantConfig,
+    StartConfig,
+    TelemetryConfig,
+    VehicleConfig,
+)
+
+
+class VehicleDefaults(Model):
+    limits: VehicleLimits = Field(default_factory=VehicleLimits)
+    setpoint_timeout_s: float = Field(default=1.0, gt=0)
+    """Offboard setpoint-loss timeout in simulation time (PX4's COM_OF_LOSS_T)."""
+
+
+class VehicleEntry(Model):
+    sysid: SystemId
+    role: Literal["leader", "follower"] = "follower"
+    reference_sysid: SystemId | None = None
+    """Followers: the neighbour this UAV keeps formation on (it must see it)."""
+    offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    """Followers: position relative to the reference, NED metres."""
+    initial: InitialState
+    limits: VehicleLimits | None = None
+    """Overrides ``vehicle_defaults.limits``."""
+    companion: bool = True
+    """A companion process flies this UAV (``formation run`` starts it)."""
+    link_port: Port | None = None
+    """Overrides ``network.link_base_port + index``."""
+    camera_port: Port | None = None
+    """Overrides ``network.camera_base_port + index``."""
+
+
+class NetworkConfig(Model):
+    host: str = ports.DEFAULT_HOST
+    """Where the plant binds the companion links."""
+    companion_host: str = ports.DEFAULT_HOST
+    """Where the companions listen for camera packets."""
+    link_base_port: Port = ports.LINK_BASE_PORT
+    camera_base_port: Port = ports.CAMERA_BASE_PORT
+
+
+class MetricsConfig(Model):
+    settle_threshold_m: float = Field(default=0.5, gt=0)
+    """A UAV has settled once its error stays below this."""
+
+
+class Scenario(Model):
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    seed: int = Field(default=0, ge=0)
+    dt_s: float = Field(gt=0, le=1.0)
+    """Simulation step; lockstep stamps steps in whole milliseconds, so dt is one or more ms."""
+    duration_s: float = Field(gt=0)
+    path: PathConfig | None = None
+    """The leader's desired trajectory (paper Eq. 18)."""
+    vehicle_defaults: VehicleDefaults = Field(default_factory=VehicleDefaults)
+    vehicles: tuple[VehicleEntry, ...] = Field(min_length=1)
+    controller: ControllerConfig = Field(default_factory=ControllerConfig)
+    estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    start: StartConfig = Field(default_factory=StartConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+    lockstep: LockstepConfig = Field(default_factory=LockstepConfig)
+    home: HomeConfig = Field(default_factory=HomeConfig)
+    network: NetworkConfig = Field(default_factory=NetworkConfig)
+    metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        ms = self.dt_s * 1000.0
+        if ms < 1.0 - 1e-9 or abs(ms - round(ms)) > 1e-6:
+            raise ValueError("dt_s: must be a whole number of milliseconds (lockstep stamps)")
+        if self.duration_s < self.dt_s:
+            raise ValueError("duration_s: shorter than one step")
+        by_sysid: dict[int, int] = {}
+        for i, v in enumerate(self.vehicles):
+            if v.sysid in by_sysid:
+                raise ValueError(f"vehicles[{i}].sysid: {v.sysid} is used twice")
+            by_sysid[v.sysid] = i
+        for i, v in enumerate(self.vehicles):
+            _check_role(i, v, by_sysid, self.path is not None)
+        _check_no_cycles(self.vehicles)
+        self._check_ports()
+        return self
+
+    def link_port(self, index: int) -> int:
+        return self.vehicles[index].link_port or self.network.link_base_port + index
+
+    def camera_port(self, index: int) -> int:
+        return self.vehicles[index].camera_port or self.network.camera_base_port + index
+
+    def _check_ports(self) -> None:
+        used: dict[tuple[str, int], str] = {}
+        for i in range(len(self.vehicles)):
+            for name, host, port in (
+                ("link", self.network.host, self.link_port(i)),
+                ("camera", self.network.companion_host, self.camera_port(i)),
+            ):
+                if port > 65535:
+                    raise ValueError(f"vehicles[{i}]: {name} port {port} is beyond 65535")
+                key = (host, port)
+                if key in used:
+                    raise ValueError(
+                        f"vehicles[{i}]: {name} port {port} is also the {used[key]} port"
+                    )
+                used[key] = f"{name} port of vehicles[{i}]"
+
+    def ports_in_use(self) -> set[int]:
+        return {self.link_port(i) for i in range(len(self.vehicles))} | {
+            self.camera_port(i) for i in range(len(self.vehicles))
+        }
+
+    def index_of(self, sysid: int) -> int:
+        for i, v in enumerate(self.vehicles):
+            if v.sysid == sysid:
+                return i
+        raise KeyError(sysid)
+
+    def limits(self, index: int) -> VehicleLimits:
+        return self.vehicles[index].limits or self.vehicle_defaults.limits
+
+
+def _check_role(index: int, v: VehicleEntry, by_sysid: dict[int, int], has_path: bool) -> None:
+    where = f"vehicles[{index}]"
+    if v.role == "leader":
+        if v.reference_sysid is not None:
+            raise ValueError(f"{where}.reference_sysid: a leader follows the path, not a UAV")
+        if not has_path:
+            raise ValueError(f"{where}.role: a leader needs the scenario's path")
+        return
+    if v.reference_sysid is None:
+        raise ValueError(f"{where}.reference_sysid: a follower needs a reference UAV")
+    if v.reference_sysid == v.sysid:
+        raise ValueError(f"{where}.reference_sysid: a UAV cannot follow itself")
+    if v.reference_sysid not in by_sysid:
+        raise ValueError(f"{where}.reference_sysid: UAV {v.reference_sysid} does not exist")
+
+
+def _check_no_cycles(vehicles: tuple[VehicleEntry, ...]) -> None:
+    reference = {v.sysid: v.reference_sysid for v in vehicles}
+    for i, v in enumerate(vehicles):
+        seen = [v.sysid]
+        current = v.reference_sysid
+        while current is not None:
+            if current in seen:
+                chain = " -> ".join(str(s) for s in [*seen, current])
+                raise ValueError(f"vehicles[{i}].reference_sysid: cycle {chain}")
+            seen.append(current)
+            current = reference[current]
+
+
+def load_scenario(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario file; ``overrides`` replace top-level keys first."""
+    data = load_mapping(path)
+    data.update(overrides or {})
+    return validate(Scenario, data, str(path))
+
+
+def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
+    """What the plant process needs."""
+    if gcs is not None and gcs.port in scenario.ports_in_use():
+        raise ConfigError(
+            f"{scenario.name}: ground-station port {gcs.port} is also a vehicle port; "
+            "move network.link_base_port"
+        )
+    defaults = scenario.vehicle_defaults
+    vehicles = []
+    for i, v in enumerate(scenario.vehicles):
+        limits = scenario.limits(i)
+        vehicles.append(
+            VehicleConfig(
+                sysid=v.sysid,
+                initial=v.initial,
+                a_max_m_s2=limits.a_max_m_s2,
+                v_min_m_s=limits.v_min_m_s,
+                cruise_speed_m_s=limits.cruise_speed_m_s,
+                setpoint_timeout_s=defaults.setpoint_timeout_s,
+                link=Address(host=scenario.network.host, port=scenario.link_port(i)),
+                camera_to=Address(
+                    host=scenario.network.companion_host, port=scenario.camera_port(i)
+                ),
+                expects_companion=v.companion,
+            )
+        )
+    return PlantConfig(
+        name=scenario.name,
+        dt_s=scenario.dt_s,
+        duration_s=scenario.duration_s,
+        seed=scenario.seed,
+        vehicles=tuple(vehicles),
+        camera=scenario.camera,
+        start=scenario.start,
+        telemetry=scenario.telemetry,
+        lockstep=scenario.lockstep,
+        home=scenario.home,
+        gcs=gcs,
+    )
+
+
+def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> CompanionConfig:
+    """What the companion of UAV ``sysid`` needs."""
+    try:
+        index = scenario.index_of(sysid)
+    except KeyError:
+        raise ConfigError(f"{scenario.name}: no UAV with sysid {sysid}") from None
+    v = scenario.vehicles[index]
+    return CompanionConfig(
+        sysid=v.sysid,
+        role=v.role,
+        reference_sysid=v.reference_sysid,
+        offset_ned_m=v.offset_ned_m,
+        path=scenario.path if v.role == "leader" else None,
+        control_period_s=scenario.dt_s,
+        lockstep=lockstep,
+        engage=True,
+        limits=scenario.limits(index),
+        controller=scenario.controller,
+        estimator=scenario.estimator,
+        network=CompanionNetwork(
+            autopilot=Address(host=scenario.network.host, port=scenario.link_port(index)),
+            camera_listen=Address(
+                host=scenario.network.companion_host, port=scenario.camera_port(index)
+            ),
+        ),
+    )

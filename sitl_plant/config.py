@@ -1,0 +1,183 @@
+"""Typed, validated configuration of the plant (the simulated world and autopilots).
+
+Models (on ``mavlink_dialect.config_base.Model``) refuse unknown keys, wrong
+types, NaN and infinities, and impossible values, with the key path in the
+error. ``formation/scenario.py`` builds a ``PlantConfig`` from a
+scenario file.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from mavlink_dialect.config_base import Address, Model, PositiveVec3, SystemId, Vec3
+
+
+class InitialState(Model):
+    """A UAV's state at t = 0 (paper Tables 2 and 3)."""
+
+    pos_ned_m: Vec3
+    """Position, NED, metres."""
+    v_m_s: float = Field(default=0.0, ge=0)
+    """Speed, m/s."""
+    chi_deg: float = 0.0
+    """Course (flight-path yaw), degrees from north, positive towards east."""
+    gamma_deg: float = Field(default=0.0, gt=-90, lt=90)
+    """Flight-path angle, degrees, positive climbing."""
+
+    @property
+    def state(self) -> tuple[float, float, float, float, float, float]:
+        """``[x, y, z, v, chi, gamma]`` with angles in radians (paper Eq. 1)."""
+        x, y, z = self.pos_ned_m
+        return (x, y, z, self.v_m_s, math.radians(self.chi_deg), math.radians(self.gamma_deg))
+
+
+class VehicleConfig(Model):
+    """One simulated UAV and its autopilot."""
+
+    sysid: SystemId
+    """MAVLink system id (the plant's vehicle index is sysid - 1 by default order)."""
+    initial: InitialState
+    a_max_m_s2: PositiveVec3 = (5.0, 5.0, 5.0)
+    """Input bounds of Eq. (2): |a_x|, |a_y|, |a_z| in m/s^2."""
+    v_min_m_s: float = Field(default=0.5, gt=0)
+    """Guard of Eq. (1): chi and gamma rates divide by max(v, v_min)."""
+    cruise_speed_m_s: float = Field(default=1.5, gt=0)
+    """Speed the autopilot holds in position mode and after a failsafe."""
+    setpoint_timeout_s: float = Field(default=1.0, gt=0)
+    """Offboard setpoint-loss timeout in simulation time (as PX4's COM_OF_LOSS_T)."""
+    link: Address
+    """Where the plant binds this vehicle's companion link."""
+    camera_to: Address
+    """Where the plant sends this vehicle's camera packets (its companion listens)."""
+    expects_companion: bool = True
+    """In lockstep, wait for this vehicle's companion before the first step."""
+
+
+class CameraConfig(Model):
+    """The camera of every UAV (paper Section 2.2, Table 1)."""
+
+    rate_hz: float = Field(default=100.0, gt=0)
+    """Frame rate."""
+    latency_s: float = Field(default=0.004, ge=0, le=1.0)
+    """A frame describes the world as it was this long before it is delivered."""
+    range_sigma_m: float = Field(default=0.05, ge=0)
+    """1-sigma Gaussian noise on range."""
+    angle_sigma_rad: float = Field(default=0.005, ge=0)
+    """1-sigma Gaussian noise on azimuth and on elevation."""
+    fov_azimuth_half_deg: float = Field(default=180.0, gt=0, le=180)
+    """Half-angle of the field of view in azimuth about the body x axis (180 = all around)."""
+    fov_elevation_half_deg: float = Field(default=90.0, gt=0, le=90)
+    """Half-angle of the field of view in elevation (90 = all around)."""
+    range_min_m: float = Field(default=0.3, ge=0)
+    """Closer neighbours are not detected."""
+    range_max_m: float = Field(default=100.0, gt=0)
+    """Farther neighbours are not detected."""
+    dropout_probability: float = Field(default=0.0, ge=0, le=1)
+    """Probability that a detection inside the field of view and range is lost."""
+
+    @model_validator(mode="after")
+    def _range_order(self) -> CameraConfig:
+        if self.range_min_m >= self.range_max_m:
+            raise ValueError("range_min_m must be below range_max_m")
+        return self
+
+
+class StartConfig(Model):
+    """How the vehicles boot."""
+
+    armed: bool = False
+    """Start armed."""
+    mode: Literal["posctl", "offboard"] = "posctl"
+    """Start in position mode, or in offboard (the paper's cases run without a ground station)."""
+
+
+class StreamRates(Model):
+    """Telemetry rates of one link, in Hz; 0 switches a stream off.
+
+    LOCAL_POSITION_NED and ATTITUDE go every step on the companion link
+    regardless (a companion controls at the step rate).
+    """
+
+    heartbeat: float = Field(default=1.0, ge=0)
+    sys_status: float = Field(default=1.0, ge=0)
+    global_position_int: float = Field(default=5.0, ge=0)
+    gps_raw_int: float = Field(default=1.0, ge=0)
+    local_position_ned: float = Field(default=5.0, ge=0)
+    attitude: float = Field(default=10.0, ge=0)
+    vfr_hud: float = Field(default=4.0, ge=0)
+    extended_sys_state: float = Field(default=1.0, ge=0)
+    battery_status: float = Field(default=0.5, ge=0)
+    system_time: float = Field(default=1.0, ge=0)
+    position_target_local_ned: float = Field(default=5.0, ge=0)
+    home_position: float = Field(default=0.2, ge=0)
+
+
+def _companion_link_rates() -> StreamRates:
+    return StreamRates(
+        sys_status=1.0,
+        global_position_int=0.0,
+        gps_raw_int=0.0,
+        vfr_hud=0.0,
+        extended_sys_state=1.0,
+        battery_status=0.0,
+        system_time=1.0,
+        position_target_local_ned=10.0,
+        home_position=0.0,
+    )
+
+
+class TelemetryConfig(Model):
+    companion: StreamRates = Field(default_factory=_companion_link_rates)
+    """Streams on each vehicle's companion link."""
+    gcs: StreamRates = Field(default_factory=StreamRates)
+    """Streams of every vehicle on the ground-station link."""
+
+
+class LockstepConfig(Model):
+    step_timeout_s: float = Field(default=1.0, gt=0)
+    """Wall-clock time a step waits for its setpoints before it proceeds (a counted miss)."""
+    startup_timeout_s: float = Field(default=30.0, gt=0)
+    """Wall-clock time to wait for every expected companion before the first step."""
+
+
+class HomeConfig(Model):
+    """Where NED's origin is on the WGS-84 ellipsoid (for GLOBAL_POSITION_INT)."""
+
+    lat_deg: float = Field(default=47.397742, ge=-90, le=90)
+    lon_deg: float = Field(default=8.545594, ge=-180, le=180)
+    alt_m: float = 488.0
+    """Altitude above mean sea level of NED's origin."""
+
+
+class PlantConfig(Model):
+    """Everything the plant process needs."""
+
+    name: str
+    dt_s: float = Field(gt=0, le=1.0)
+    """Integration step and telemetry period of the companion link."""
+    duration_s: float = Field(gt=0)
+    seed: int = Field(ge=0)
+    """Seeds the camera noise and dropouts."""
+    vehicles: tuple[VehicleConfig, ...] = Field(min_length=1)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    start: StartConfig = Field(default_factory=StartConfig)
+    telemetry: TelemetryConfig = Field(default_factory=TelemetryConfig)
+    lockstep: LockstepConfig = Field(default_factory=LockstepConfig)
+    home: HomeConfig = Field(default_factory=HomeConfig)
+    gcs: Address | None = None
+    """Ground-station link (udpout): the plant sends every vehicle's traffic there."""
+
+    @model_validator(mode="after")
+    def _unique(self) -> PlantConfig:
+        sysids = [v.sysid for v in self.vehicles]
+        if len(set(sysids)) != len(sysids):
+            raise ValueError("vehicle sysids must be unique")
+        return self
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration_s / self.dt_s)

@@ -1,0 +1,280 @@
+"""The plant process: the only code of the plant that touches sockets, signals and clocks.
+
+It binds one UDP socket per vehicle (its companion link), sends camera
+streams from one more, and optionally talks to a ground station
+(``udpout``: it sends to the station and takes its replies on the same
+socket). It waits for the expected companions, then steps the core in
+lockstep or in real time until the scenario's duration or SIGINT/SIGTERM,
+and always closes its records.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import select
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import TextIO
+
+from mavlink_dialect.config_base import Address
+from sitl_plant.clock import LockstepGate, RealTimePacer
+from sitl_plant.config import PlantConfig
+from sitl_plant.core import Channel, PlantCore
+from sitl_plant.records import RunRecords
+
+MAX_DATAGRAM = 65535
+PROGRESS_PERIOD_S = 0.5
+
+
+class PlantStartError(Exception):
+    """The plant cannot start (a port is taken, a host does not resolve)."""
+
+
+def _udp_socket(bind: Address | None) -> socket.socket:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setblocking(False)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    if bind is not None:
+        try:
+            sock.bind((bind.host, bind.port))
+        except OSError as exc:
+            sock.close()
+            raise PlantStartError(
+                f"cannot bind udp {bind.host}:{bind.port}: {exc.strerror}"
+            ) from exc
+    return sock
+
+
+def _resolve(address: Address) -> tuple[str, int]:
+    try:
+        return socket.gethostbyname(address.host), address.port
+    except OSError as exc:
+        raise PlantStartError(f"cannot resolve host {address.host!r}: {exc}") from exc
+
+
+@dataclass
+class _Sockets:
+    links: list[socket.socket]
+    camera: socket.socket
+    gcs: socket.socket | None
+
+    def all(self) -> list[socket.socket]:
+        return [*self.links, self.camera, *([self.gcs] if self.gcs else [])]
+
+    def close(self) -> None:
+        for sock in self.all():
+            sock.close()
+
+
+@contextlib.contextmanager
+def _stop_on_signals(wakeup: socket.socket) -> Iterator[list[int]]:
+    """Turn SIGINT/SIGTERM into a flag and a byte on ``wakeup`` (which wakes poll)."""
+    received: list[int] = []
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        received.append(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous_fd = signal.set_wakeup_fd(wakeup.fileno(), warn_on_full_buffer=False)
+    try:
+        yield received
+    finally:
+        signal.set_wakeup_fd(previous_fd)
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+class PlantRunner:
+    """Runs one ``PlantCore`` on real sockets and the wall clock."""
+
+    def __init__(
+        self,
+        config: PlantConfig,
+        out_dir: Path,
+        lockstep: bool,
+        *,
+        progress: TextIO | None = None,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config
+        self.out_dir = out_dir
+        self.lockstep = lockstep
+        self.progress = progress
+        self.monotonic = monotonic
+        self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6))
+        self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
+        self.camera_to = [_resolve(v.camera_to) for v in config.vehicles]
+        self.gcs_to = _resolve(config.gcs) if config.gcs else None
+        self.counters = {"send_errors": 0, "receive_errors": 0}
+
+    def run(self) -> int:
+        sockets = _Sockets(
+            links=[],
+            camera=_udp_socket(None),
+            gcs=_udp_socket(None) if self.gcs_to else None,
+        )
+        wake_r, wake_w = socket.socketpair()
+        wake_r.setblocking(False)
+        wake_w.setblocking(False)
+        records: RunRecords | None = None
+        try:
+            for vehicle in self.config.vehicles:
+                sockets.links.append(_udp_socket(vehicle.link))
+            records = RunRecords(self.out_dir)
+            with _stop_on_signals(wake_w) as signals:
+                return self._loop(sockets, wake_r, records, signals)
+        finally:
+            if records is not None:
+                records.close(self.core, {"runner": self._summary()})
+            sockets.close()
+            wake_r.close()
+            wake_w.close()
+
+    # -- loop ---------------------------------------------------------------------
+
+    def _loop(
+        self, sockets: _Sockets, wake: socket.socket, records: RunRecords, signals: list[int]
+    ) -> int:
+        poller = select.poll()
+        fds = {}
+        for i, sock in enumerate(sockets.links):
+            poller.register(sock, select.POLLIN)
+            fds[sock.fileno()] = ("link", i, sock)
+        if sockets.gcs is not None:
+            poller.register(sockets.gcs, select.POLLIN)
+            fds[sockets.gcs.fileno()] = ("gcs", 0, sockets.gcs)
+        poller.register(wake, select.POLLIN)
+        core = self.core
+
+        def pump(timeout_s: float) -> None:
+            for fd, _ in poller.poll(max(0.0, timeout_s) * 1000.0):
+                entry = fds.get(fd)
+                if entry is None:
+                    with contextlib.suppress(BlockingIOError):
+                        wake.recv(64)
+                    continue
+                self._drain(entry[0], entry[1], entry[2])
+            self._send_all(sockets)
+
+        self._wait_for_companions(pump, signals)
+        if signals:
+            return 0
+        core.start()
+        self._send_all(sockets)
+        self.wall_start_s = self.monotonic()
+        last_progress = self.wall_start_s
+        total = self.config.steps
+        gate = LockstepGate(self.config.lockstep.step_timeout_s)
+        self.pacer = RealTimePacer(self.config.dt_s, self.wall_start_s)
+        while core.step_index < total and not signals:
+            if self.lockstep:
+                gate.begin_step(self.monotonic())
+                while (wait := gate.wait_s(core.lockstep_pending(), self.monotonic())) is not None:
+                    pump(wait)
+                    if signals:
+                        break
+                now = self.monotonic()
+                pending = core.lockstep_pending()
+                if gate.timed_out(pending, now):
+                    core.mark_missed(pending)
+            else:
+                while (wait := self.pacer.wait_s(self.monotonic())) > 0 and not signals:
+                    pump(wait)
+                pump(0.0)
+                self.pacer.stepped(self.monotonic())
+            if signals:
+                break
+            core.step()
+            self._send_all(sockets)
+            records.drain(core)
+            now = self.monotonic()
+            if self.progress is not None and now - last_progress >= PROGRESS_PERIOD_S:
+                last_progress = now
+                self._report_progress(now)
+        self.wall_end_s = self.monotonic()
+        if self.progress is not None:
+            self._report_progress(self.wall_end_s)
+        return 0
+
+    def _wait_for_companions(self, pump: Callable[[float], None], signals: list[int]) -> None:
+        expected = [i for i, v in enumerate(self.config.vehicles) if v.expects_companion]
+        deadline = self.monotonic() + self.config.lockstep.startup_timeout_s
+        while not signals:
+            missing = [i for i in expected if not self.core.peer_heard[i]]
+            if not missing:
+                return
+            remaining = deadline - self.monotonic()
+            if remaining <= 0:
+                sysids = ", ".join(str(self.config.vehicles[i].sysid) for i in missing)
+                print(
+                    f"plant: no companion heard for UAV {sysids} within "
+                    f"{self.config.lockstep.startup_timeout_s:g} s; starting without",
+                    file=sys.stderr,
+                )
+                return
+            pump(min(remaining, 0.1))
+
+    # -- sockets ------------------------------------------------------------------
+
+    def _drain(self, kind: str, index: int, sock: socket.socket) -> None:
+        core = self.core
+        while True:
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM)
+            except BlockingIOError:
+                return
+            except OSError:
+                self.counters["receive_errors"] += 1
+                return
+            if kind == "link":
+                if core.receive_link(index, data):
+                    self.peers[index] = addr
+            else:
+                core.receive_gcs(data)
+
+    def _send_all(self, sockets: _Sockets) -> None:
+        for datagram in self.core.take_outgoing():
+            try:
+                if datagram.channel is Channel.LINK:
+                    peer = self.peers[datagram.index]
+                    if peer is not None:
+                        sockets.links[datagram.index].sendto(datagram.data, peer)
+                elif datagram.channel is Channel.CAMERA:
+                    sockets.camera.sendto(datagram.data, self.camera_to[datagram.index])
+                elif sockets.gcs is not None and self.gcs_to is not None:
+                    sockets.gcs.sendto(datagram.data, self.gcs_to)
+            except OSError:
+                self.counters["send_errors"] += 1
+
+    # -- reporting ----------------------------------------------------------------
+
+    def _summary(self) -> dict[str, object]:
+        start = getattr(self, "wall_start_s", None)
+        end = getattr(self, "wall_end_s", None) or self.monotonic()
+        wall = (end - start) if start is not None else 0.0
+        sim = self.core.time_s
+        summary: dict[str, object] = {
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "sim_time_s": sim,
+            "wall_s": wall,
+            "real_time_factor": sim / wall if wall > 0 else None,
+            **self.counters,
+        }
+        pacer = getattr(self, "pacer", None)
+        if pacer is not None and not self.lockstep:
+            summary["late_steps"] = pacer.late_steps
+            summary["max_lag_s"] = pacer.max_lag_s
+        return summary
+
+    def _report_progress(self, now: float) -> None:
+        assert self.progress is not None
+        wall = now - self.wall_start_s
+        sim = self.core.time_s
+        rtf = sim / wall if wall > 0 else 0.0
+        print(f"progress t={sim:.2f} rtf={rtf:.1f}", file=self.progress, flush=True)

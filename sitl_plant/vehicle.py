@@ -1,0 +1,253 @@
+"""One simulated autopilot as a MAVLink endpoint, without I/O.
+
+It takes messages addressed to it (its system id or 0, component 1 or 0)
+and puts what it says in its ``outbox`` as ``(link, message)`` pairs
+(``link`` None means every link). Time is the simulation time, an argument.
+
+What it does:
+
+* Acceleration setpoints: ``SET_POSITION_TARGET_LOCAL_NED`` with type_mask
+  3135 in ``MAV_FRAME_LOCAL_NED`` or ``MAV_FRAME_BODY_NED`` become the active
+  setpoint; any other mask or frame, or a non-finite value, is refused and
+  counted, and the previous setpoint stays active (never half-applied).
+  Setpoints are taken in any mode (a stream must exist before offboard is
+  accepted, as on PX4) and applied only in offboard.
+* The applied input is the setpoint converted to the paper's velocity frame
+  with the attitude at the start of the step, held over the step, and
+  clipped to Eq. (2) (counted).
+* Commands (``COMMAND_LONG``, ``COMMAND_INT``) always get a ``COMMAND_ACK``.
+* The setpoint-loss failsafe runs on simulation time (see ``flight_modes``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+
+from mavlink_dialect.codec import MavMessage
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.modes import MainMode
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID
+from mavlink_dialect.setpoint import (
+    AccelSetpoint,
+    SetpointRefusal,
+    decode_accel_setpoint,
+    ned_to_velocity_frame,
+)
+from sitl_plant import flight_modes, telemetry_messages
+from sitl_plant.config import PlantConfig, VehicleConfig
+from sitl_plant.dynamics import clip_accel
+from sitl_plant.flight_modes import Conditions, Event, FlightState
+from sitl_plant.links import Link
+from sitl_plant.streams import STREAM_NAMES, StreamSchedule
+from sitl_plant.telemetry_messages import Kinematics
+
+FORCE_DISARM_MAGIC = 21196
+HOLD_SPEED_GAIN_1_S = 1.0
+"""Position-mode hold: a_x = gain * (cruise - v)."""
+HOLD_GAMMA_GAIN_1_S = 2.0
+"""Position-mode hold: gammadot = -gain * gamma, i.e. a_y = gain * V * gamma."""
+IN_AIR_SPEED_M_S = 0.1
+EVERY_STEP_ON_COMPANION_LINK = ("local_position_ned", "attitude")
+"""A companion controls at the step rate: these go every step on its link, whatever the rates."""
+"""An armed vehicle faster than this is in the air (it cannot be disarmed without force)."""
+
+Accel = tuple[float, float, float]
+
+
+@dataclass
+class VehicleCounters:
+    setpoints_accepted: int = 0
+    setpoints_refused: Counter[str] = field(default_factory=Counter)
+    setpoints_clipped: int = 0
+    commands: Counter[str] = field(default_factory=Counter)
+    failsafes: int = 0
+    lockstep_misses: int = 0
+
+    def as_dict(self) -> dict[str, object]:
+        return {
+            "setpoints_accepted": self.setpoints_accepted,
+            "setpoints_refused": dict(sorted(self.setpoints_refused.items())),
+            "setpoints_clipped": self.setpoints_clipped,
+            "commands": dict(sorted(self.commands.items())),
+            "failsafes": self.failsafes,
+            "lockstep_misses": self.lockstep_misses,
+        }
+
+
+class Vehicle:
+    """Autopilot of the UAV with 0-based ``index``."""
+
+    def __init__(self, index: int, config: VehicleConfig, plant: PlantConfig) -> None:
+        self.index = index
+        self.config = config
+        self.sysid = config.sysid
+        self.home = plant.home
+        self.flight = FlightState(
+            armed=plant.start.armed,
+            mode=MainMode.OFFBOARD if plant.start.mode == "offboard" else MainMode.POSCTL,
+        )
+        self.failsafe = False
+        self.setpoint: AccelSetpoint | None = None
+        self.setpoint_time_s: float | None = None
+        self.counters = VehicleCounters()
+        self.streams = {
+            Link.COMPANION: StreamSchedule(plant.telemetry.companion, plant.dt_s),
+            Link.GCS: StreamSchedule(plant.telemetry.gcs, plant.dt_s),
+        }
+        self.outbox: list[tuple[Link | None, MavMessage]] = []
+
+    # -- addressing -------------------------------------------------------
+
+    def addressed(self, target_system: int, target_component: int) -> bool:
+        """Whether a message with these targets is for this autopilot."""
+        return target_system in (0, self.sysid) and target_component in (
+            0,
+            AUTOPILOT_COMPONENT_ID,
+        )
+
+    # -- inputs -------------------------------------------------------------
+
+    def in_air(self, speed_m_s: float) -> bool:
+        return self.flight.armed and speed_m_s > IN_AIR_SPEED_M_S
+
+    def setpoint_fresh(self, now_s: float) -> bool:
+        return (
+            self.setpoint_time_s is not None
+            and now_s - self.setpoint_time_s <= self.config.setpoint_timeout_s
+        )
+
+    def take_setpoint(self, msg: MavMessage, now_s: float) -> bool:
+        """Handle a SET_POSITION_TARGET_LOCAL_NED addressed to this vehicle."""
+        decoded = decode_accel_setpoint(msg)
+        if isinstance(decoded, SetpointRefusal):
+            self.counters.setpoints_refused[decoded.value] += 1
+            return False
+        self.setpoint = decoded
+        self.setpoint_time_s = now_s
+        self.counters.setpoints_accepted += 1
+        return True
+
+    def refuse_wrong_target(self) -> None:
+        self.counters.setpoints_refused["wrong_target"] += 1
+
+    def input_accel(self, k: Kinematics) -> Accel:
+        """The paper's ``(a_x, a_y, a_z)`` applied over the next step, within Eq. (2)."""
+        if not self.flight.armed:
+            return (0.0, 0.0, 0.0)
+        if self.flight.mode == MainMode.OFFBOARD and self.setpoint is not None:
+            ned = self.setpoint.to_ned(k.chi_rad, k.gamma_rad)
+            wanted = ned_to_velocity_frame(*ned, k.chi_rad, k.gamma_rad)
+            accel, clipped = clip_accel(wanted, self.config.a_max_m_s2)
+            self.counters.setpoints_clipped += clipped
+            return accel
+        return self._hold_level(k)
+
+    def _hold_level(self, k: Kinematics) -> Accel:
+        guard = max(k.speed_m_s, self.config.v_min_m_s)
+        wanted = (
+            HOLD_SPEED_GAIN_1_S * (self.config.cruise_speed_m_s - k.speed_m_s),
+            HOLD_GAMMA_GAIN_1_S * guard * k.gamma_rad,
+            0.0,
+        )
+        return clip_accel(wanted, self.config.a_max_m_s2)[0]
+
+    # -- time -----------------------------------------------------------------
+
+    def tick(self, k: Kinematics) -> None:
+        """Run the setpoint-loss failsafe at simulation time ``k.time_s``."""
+        if self.flight.mode == MainMode.OFFBOARD and not self.setpoint_fresh(k.time_s):
+            self.failsafe = True
+            self.counters.failsafes += 1
+            self._event(Event.SETPOINT_LOST, k, severity=mavlink.MAV_SEVERITY_CRITICAL)
+
+    def _event(self, event: Event, k: Kinematics, severity: int = mavlink.MAV_SEVERITY_INFO) -> int:
+        conditions = Conditions(
+            in_air=self.in_air(k.speed_m_s), setpoint_fresh=self.setpoint_fresh(k.time_s)
+        )
+        self.flight, result, text = flight_modes.apply(self.flight, event, conditions)
+        if self.flight.mode == MainMode.OFFBOARD:
+            self.failsafe = False
+        if text is not None:
+            self.outbox.append((None, telemetry_messages.statustext(severity, text)))
+        return result
+
+    # -- commands ---------------------------------------------------------------
+
+    def command(self, msg: MavMessage, link: Link, k: Kinematics) -> None:
+        """Handle a COMMAND_LONG or COMMAND_INT addressed to this vehicle; always ACK."""
+        cmd = int(msg.command)
+        params = (msg.param1, msg.param2, msg.param3, msg.param4)
+        result = self._command_result(cmd, params, link, k)
+        self.counters.commands[f"{cmd}:{result}"] += 1
+        ack = telemetry_messages.command_ack(
+            cmd, result, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        self.outbox.append((link, ack))
+
+    def _command_result(
+        self, cmd: int, params: tuple[float, float, float, float], link: Link, k: Kinematics
+    ) -> int:
+        p1, p2, p3, _ = params
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p1 == 1:
+                return self._event(Event.ARM, k)
+            if p1 == 0:
+                forced = round(p2) == FORCE_DISARM_MAGIC
+                return self._event(Event.FORCE_DISARM if forced else Event.DISARM, k)
+            return int(mavlink.MAV_RESULT_DENIED)
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            event = flight_modes.event_for_mode(round(p2))
+            custom = int(p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if event is None or not custom or not math.isclose(p3, 0.0):
+                return int(mavlink.MAV_RESULT_UNSUPPORTED)
+            return self._event(event, k)
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            fixed = link is Link.COMPANION and STREAM_NAMES.get(round(p1)) in (
+                EVERY_STEP_ON_COMPANION_LINK
+            )
+            if not fixed and self.streams[link].set_interval(round(p1), p2):
+                return int(mavlink.MAV_RESULT_ACCEPTED)
+            return int(mavlink.MAV_RESULT_DENIED)
+        return int(mavlink.MAV_RESULT_UNSUPPORTED)
+
+    # -- telemetry --------------------------------------------------------------
+
+    def telemetry(
+        self, link: Link, step: int, k: Kinematics, boot_unix_us: int
+    ) -> list[MavMessage]:
+        """The streams of ``link`` due at ``step`` (on the companion link, without the
+        two that the core sends every step)."""
+        names = self.streams[link].due(step)
+        if link is Link.COMPANION:
+            names = [n for n in names if n not in EVERY_STEP_ON_COMPANION_LINK]
+        return [self.stream_message(name, k, boot_unix_us) for name in names]
+
+    def stream_message(self, name: str, k: Kinematics, boot_unix_us: int) -> MavMessage:
+        tm = telemetry_messages
+        if name == "heartbeat":
+            return tm.heartbeat(self.flight, self.failsafe)
+        if name == "sys_status":
+            return tm.sys_status(k)
+        if name == "global_position_int":
+            return tm.global_position_int(k, self.home)
+        if name == "gps_raw_int":
+            return tm.gps_raw_int(k, self.home)
+        if name == "local_position_ned":
+            return tm.local_position_ned(k)
+        if name == "attitude":
+            return tm.attitude(k)
+        if name == "vfr_hud":
+            return tm.vfr_hud(k, self.home, 50 if self.flight.armed else 0)
+        if name == "extended_sys_state":
+            return tm.extended_sys_state(self.in_air(k.speed_m_s))
+        if name == "battery_status":
+            return tm.battery_status(k)
+        if name == "system_time":
+            return tm.system_time(k, boot_unix_us)
+        if name == "position_target_local_ned":
+            return tm.position_target_local_ned(k, self.setpoint)
+        if name == "home_position":
+            return tm.home_position(k, self.home)
+        raise KeyError(name)

@@ -1,0 +1,45 @@
+"""Scenario files for tests: a paper case with its own ports and any changes."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from tests.support.ports import free_udp_block
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def scenario_dict(base: str = "case1", **changes: Any) -> dict[str, Any]:
+    """``configs/<base>.yaml`` with top-level keys replaced or, for mappings, merged."""
+    data: dict[str, Any] = yaml.safe_load((CONFIGS / f"{base}.yaml").read_text())
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            merged = copy.deepcopy(data[key])
+            merged.update(value)
+            data[key] = merged
+        else:
+            data[key] = value
+    return data
+
+
+def write_scenario(directory: Path, data: dict[str, Any], name: str = "scenario.yaml") -> Path:
+    """Write ``data`` with a fresh block of free ports for its links and cameras."""
+    data = copy.deepcopy(data)
+    count = len(data["vehicles"])
+    base = free_udp_block(2 * count)
+    network = dict(data.get("network") or {})
+    network.update(link_base_port=base, camera_base_port=base + count)
+    data["network"] = network
+    path = directory / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def ports_of(path: Path) -> tuple[int, int]:
+    """(link base port, camera base port) of a written scenario."""
+    network = yaml.safe_load(path.read_text())["network"]
+    return int(network["link_base_port"]), int(network["camera_base_port"])
