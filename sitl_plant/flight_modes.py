@@ -119,7 +119,7 @@ TRANSITIONS: tuple[Transition, ...] = (
         ACCEPTED,
         KEEP,
         MainMode.POSCTL,
-        "Failsafe: offboard setpoints lost, holding course in POSCTL",
+        "Failsafe: offboard setpoints lost, POSCTL",
     ),
     Transition(Event.SETPOINT_LOST, always, ACCEPTED, KEEP, KEEP, None),
 )

@@ -11,6 +11,7 @@ taken to have been at its initial state.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import deque
 
@@ -38,7 +39,7 @@ class StateHistory:
         position = time_s / self._dt_s
         if position <= first_step:
             return first_state
-        for (k0, s0, m0), (k1, s1, m1) in zip(self._steps, list(self._steps)[1:], strict=False):
+        for (k0, s0, m0), (k1, s1, m1) in itertools.pairwise(self._steps):
             if k0 <= position <= k1:
                 return _interpolate(s0, m0, s1, m1, (position - k0) / (k1 - k0), self._dt_s)
         last_step, last_state, _ = self._steps[-1]

@@ -1,0 +1,100 @@
+"""The companion's own vehicle, from LOCAL_POSITION_NED and ATTITUDE only.
+
+A state is formed from the latest LOCAL_POSITION_NED and the latest ATTITUDE
+(the simulated autopilot stamps both with the same ``time_boot_ms``; a real
+one may not, and then the state takes the position's stamp). A short history
+gives the vehicle's pose at a camera image's time: positions by cubic
+Hermite interpolation through the velocities, angles linearly (course
+unwrapped); past the newest state, positions are extrapolated with its
+velocity and the angles held.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections import deque
+from dataclasses import dataclass
+
+from mavlink_dialect.codec import MavMessage
+from mavlink_dialect.telemetry import OwnState, own_state, wrap_pi
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Pose:
+    """Where the vehicle was and how its body (velocity) frame was turned."""
+
+    pos_ned_m: Vec3
+    chi_rad: float
+    gamma_rad: float
+
+
+class OwnStateTracker:
+    def __init__(self, history: int = 32) -> None:
+        self._position: MavMessage | None = None
+        self._attitude: MavMessage | None = None
+        self._history: deque[tuple[float, OwnState]] = deque(maxlen=history)
+        self.latest: OwnState | None = None
+
+    def on_local_position(self, msg: MavMessage) -> OwnState | None:
+        self._position = msg
+        return self._refresh()
+
+    def on_attitude(self, msg: MavMessage) -> OwnState | None:
+        self._attitude = msg
+        return self._refresh()
+
+    def complete_stamp_ms(self) -> int | None:
+        """``time_boot_ms`` shared by the latest position and attitude, if they share one."""
+        if self._position is None or self._attitude is None:
+            return None
+        stamp = int(self._position.time_boot_ms)
+        return stamp if stamp == int(self._attitude.time_boot_ms) else None
+
+    def _refresh(self) -> OwnState | None:
+        if self._position is None or self._attitude is None:
+            return None
+        state = own_state(self._position, self._attitude)
+        self.latest = state
+        t = state.time_boot_ms / 1000.0
+        if self._history and self._history[-1][0] == t:
+            self._history[-1] = (t, state)
+        elif not self._history or t > self._history[-1][0]:
+            self._history.append((t, state))
+        return state
+
+    def pose_at(self, time_s: float) -> Pose | None:
+        """The vehicle's pose at ``time_s`` (vehicle time), None before any state."""
+        if not self._history:
+            return None
+        t_last, last = self._history[-1]
+        if time_s >= t_last:
+            dt = time_s - t_last
+            pos = tuple(p + v * dt for p, v in zip(last.pos_ned_m, last.vel_ned_m_s, strict=True))
+            return Pose((pos[0], pos[1], pos[2]), last.chi_rad, last.gamma_rad)
+        t_first, first = self._history[0]
+        if time_s <= t_first:
+            return Pose(first.pos_ned_m, first.chi_rad, first.gamma_rad)
+        for older, newer in itertools.pairwise(self._history):
+            if older[0] <= time_s <= newer[0]:
+                return _interpolate(older, newer, time_s)
+        raise AssertionError("history is ordered")
+
+
+def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: float) -> Pose:
+    (t0, s0), (t1, s1) = a, b
+    h = t1 - t0
+    u = (time_s - t0) / h
+    u2, u3 = u * u, u * u * u
+    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+    pos = tuple(
+        h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
+        for p0, v0, p1, v1 in zip(
+            s0.pos_ned_m, s0.vel_ned_m_s, s1.pos_ned_m, s1.vel_ned_m_s, strict=True
+        )
+    )
+    chi = s0.chi_rad + u * wrap_pi(s1.chi_rad - s0.chi_rad)
+    gamma = s0.gamma_rad + u * (s1.gamma_rad - s0.gamma_rad)
+    return Pose((pos[0], pos[1], pos[2]), chi, gamma)
+
