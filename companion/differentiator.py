@@ -1,0 +1,138 @@
+"""Second-order linear differentiator of paper Eq. (11), exactly discretised.
+
+Continuous form, input n(t), state (x1, x2), output x2 ~ dn/dt:
+
+* paper (Eq. 11 as printed, "x_x" read as x2):
+  ``x1dot = x2``, ``x2dot = -2 R^2 (x1 - n) - R x2``
+  (natural frequency sqrt(2) R, damping ratio 1 / (2 sqrt 2) ~ 0.35);
+* critically damped: ``x2dot = -R^2 (x1 - n) - 2 R x2`` (natural frequency R).
+
+Either way ``x2 / n = s wn^2 / (s^2 + 2 zeta wn s + wn^2)``.
+
+The step holds n constant over dt (zero-order hold) and is exact for that
+input: the dynamics depend on n only through ``e = x1 - n``, so over one step
+``(e, x2)`` evolves by ``Ad = expm(A dt)`` with ``A = [[0, 1], [-c0, -c1]]``,
+i.e. ``Bd = (1 - Ad[0][0], -Ad[1][0])``. Ad is computed once; a step is a few
+float multiplications.
+
+The returned x2 is the state at the end of the step. Against the samples of
+a smooth input it behaves like the continuous filter half a step ahead (the
+hold delays by dt/2, the step advances by dt), scaled by about
+``1 - (wn dt)^2 / 12`` at low frequency: the held input's ripple aliases onto
+the samples. For R = 20 and dt = 0.01 (paper form) a ramp's slope comes out
+0.67 % low; ``(x1[k+1] - x1[k]) / dt``, the mean of x2 over the step, has no
+such bias.
+
+In angle mode (for a course angle) x1 is shifted to ``n + wrap_pi(x1 - n)``
+before each step and kept in (-pi, pi], so an input jumping from +pi to -pi is
+seen as the small change it is.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from mavlink_dialect.telemetry import wrap_pi
+
+
+class DifferentiatorForm(enum.Enum):
+    """Which second-order dynamics the differentiator has."""
+
+    PAPER = "paper"
+    """Eq. (11) as printed: ``x2dot = -2 R^2 (x1 - n) - R x2``."""
+    CRITICAL = "critical"
+    """Critically damped: ``x2dot = -R^2 (x1 - n) - 2 R x2``."""
+
+
+@dataclass(frozen=True, slots=True)
+class DifferentiatorParams:
+    """Tuning of one differentiator."""
+
+    r_per_s: float
+    """R of Eq. (11), 1/s."""
+    dt_s: float
+    """Fixed step, s."""
+    form: DifferentiatorForm = DifferentiatorForm.PAPER
+    """Paper form or critically damped."""
+    initialise_on_first_input: bool = False
+    """False: ``x1(0) = x2(0) = 0`` as the paper says; True: x1 starts at the first input."""
+
+    def __post_init__(self) -> None:
+        if not (self.r_per_s > 0.0 and math.isfinite(self.r_per_s)):
+            raise ValueError("r_per_s must be positive and finite")
+        if not (self.dt_s > 0.0 and math.isfinite(self.dt_s)):
+            raise ValueError("dt_s must be positive and finite")
+
+    @property
+    def natural_frequency_rad_s(self) -> float:
+        """wn of the continuous transfer function, rad/s."""
+        r = self.r_per_s
+        return math.sqrt(2.0) * r if self.form is DifferentiatorForm.PAPER else r
+
+    @property
+    def damping_ratio(self) -> float:
+        """zeta of the continuous transfer function."""
+        return 1.0 / (2.0 * math.sqrt(2.0)) if self.form is DifferentiatorForm.PAPER else 1.0
+
+
+def transition_matrix(
+    params: DifferentiatorParams,
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Ad = expm(A dt) of the error state ``(x1 - n, x2)``."""
+    r = params.r_per_s
+    if params.form is DifferentiatorForm.PAPER:
+        c0, c1 = 2.0 * r * r, r
+    else:
+        c0, c1 = r * r, 2.0 * r
+    ad = scipy.linalg.expm(np.array([[0.0, 1.0], [-c0, -c1]]) * params.dt_s)
+    return ((float(ad[0, 0]), float(ad[0, 1])), (float(ad[1, 0]), float(ad[1, 1])))
+
+
+class SecondOrderDifferentiator:
+    """Stateful Eq. (11) differentiator stepped at its fixed dt."""
+
+    __slots__ = ("_a11", "_a12", "_a21", "_a22", "_angle", "_fresh", "_init_first", "_x1", "_x2")
+
+    def __init__(self, params: DifferentiatorParams, *, angle: bool = False) -> None:
+        (self._a11, self._a12), (self._a21, self._a22) = transition_matrix(params)
+        self._angle = angle
+        self._init_first = params.initialise_on_first_input
+        self._x1 = 0.0
+        self._x2 = 0.0
+        self._fresh = True
+
+    @property
+    def x1(self) -> float:
+        """Tracked signal (wrapped into (-pi, pi] in angle mode)."""
+        return self._x1
+
+    @property
+    def x2(self) -> float:
+        """Derivative estimate, input unit per second."""
+        return self._x2
+
+    def reset(self) -> None:
+        """Back to the initial state, as if no input had been seen."""
+        self._x1 = 0.0
+        self._x2 = 0.0
+        self._fresh = True
+
+    def step(self, n: float) -> float:
+        """Advance one dt with the input n held; returns the derivative estimate x2."""
+        if self._fresh:
+            self._fresh = False
+            if self._init_first:
+                self._x1 = n
+        e = self._x1 - n
+        if self._angle:
+            e = wrap_pi(e)
+        x2 = self._x2
+        x1 = n + self._a11 * e + self._a12 * x2
+        self._x2 = self._a21 * e + self._a22 * x2
+        self._x1 = wrap_pi(x1) if self._angle else x1
+        return self._x2

@@ -1,0 +1,577 @@
+"""EKF of the reference neighbour from camera range/azimuth/elevation (paper Section 2.2).
+
+The state is the neighbour's NED position and velocity (and whatever else a
+pluggable :class:`ProcessModel` adds); the constant-velocity model of
+Eqs. (4)/(6) is provided, with continuous white-noise-acceleration process
+noise. The filter is filterpy's ``ExtendedKalmanFilter``; this module feeds it
+the measurement model NOTES.md fixes (Eqs. 7-9 as printed mix up B and H):
+
+* ``z = (range, azimuth, elevation)`` of ``rel = p_neighbour - p_own`` in the
+  observer's body frame, which is its velocity frame (roll 0, pitch gamma,
+  yaw chi; axes as in ``mavlink_dialect.setpoint``);
+  ``azimuth = atan2(y_b, x_b)``, ``elevation = atan2(-z_b, hypot(x_b, y_b))``;
+* residual ``z - h(x_pred)`` with the angles wrapped into (-pi, pi] through
+  filterpy's ``residual=`` hook; analytic 3 x N Jacobian (zero velocity
+  columns); ``R = diag(range_std^2, angle_std^2, angle_std^2)`` from the
+  measurement's own standard deviations.
+
+Time: the filter's state has a time. A measurement carries its image time
+(the camera's latency is already behind it when it arrives); an update first
+predicts to that time with whatever dt it is, so missing frames are simply
+longer predictions, and a measurement older than the state is out of
+sequence: dropped and counted. :meth:`NeighbourEstimator.predicted`
+extrapolates to the controller's time without touching the filter. The
+observer's position and attitude passed to an update are those AT THE IMAGE
+TIME (the caller interpolates its own telemetry).
+
+Robustness: an innovation whose NIS ``y^T S^-1 y`` exceeds the gate is
+rejected (state and covariance stay as predicted) and counted; after a run of
+consecutive rejections the track is re-initialised from the next measurement.
+Measurements with non-finite values, non-positive range or standard
+deviations come from a peer and are counted and dropped, never raised.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import numpy.typing as npt
+from filterpy.kalman import ExtendedKalmanFilter
+
+from mavlink_dialect.telemetry import wrap_pi
+
+Vec3 = tuple[float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+FloatArray = npt.NDArray[np.float64]
+
+NIS_GATE_3DOF_999 = 16.266236196238129
+"""chi-square quantile, 3 degrees of freedom, 99.9 % (scipy.stats.chi2.ppf(0.999, 3))."""
+
+# Guards of the measurement geometry: a neighbour at the observer or straight
+# above it has no azimuth; keep the Jacobian finite (huge) instead of raising.
+_MIN_DISTANCE_M = 1e-9
+
+# F and Q are cached per dt rounded to this many seconds; the rounding changes
+# a prediction by far less than any measurement noise.
+_DT_QUANTUM_S = 1e-9
+_MAX_CACHED_DTS = 64
+
+# Time stamps pass through ms and us integers on the wire; a request this
+# little before the state's time is rounding, answered with the state itself.
+_BACKWARDS_TOLERANCE_S = 1e-6
+
+
+class ProcessModel(Protocol):
+    """A linear process model ``x_k+1 = F(dt) x_k + w``, ``w ~ N(0, Q(dt))``."""
+
+    @property
+    def dim(self) -> int:
+        """Number of states."""
+        ...
+
+    @property
+    def position_indices(self) -> tuple[int, int, int]:
+        """Indices of the NED position (m) in the state."""
+        ...
+
+    @property
+    def velocity_indices(self) -> tuple[int, int, int]:
+        """Indices of the NED velocity (m/s) in the state."""
+        ...
+
+    def F(self, dt_s: float) -> FloatArray:
+        """State transition over dt (dim x dim)."""
+        ...
+
+    def Q(self, dt_s: float) -> FloatArray:
+        """Process noise covariance over dt (dim x dim)."""
+        ...
+
+    def initial_covariance(
+        self, position_cov_m2: FloatArray, velocity_std_m_s: float
+    ) -> FloatArray:
+        """A new track's covariance: this position block and velocity std, the rest the model's."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class ConstantVelocityModel:
+    """Constant velocity (Eqs. 4/6), continuous white-noise acceleration per axis.
+
+    State ``[x, y, z, vx, vy, vz]``; ``Q = sigma_a^2 [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]``.
+    """
+
+    accel_noise_std_m_s2: float
+    """sigma_a: the white acceleration's intensity is sigma_a^2, (m/s^2)^2 per Hz."""
+
+    @property
+    def dim(self) -> int:
+        """Six states."""
+        return 6
+
+    @property
+    def position_indices(self) -> tuple[int, int, int]:
+        """x, y, z first."""
+        return (0, 1, 2)
+
+    @property
+    def velocity_indices(self) -> tuple[int, int, int]:
+        """vx, vy, vz last."""
+        return (3, 4, 5)
+
+    def F(self, dt_s: float) -> FloatArray:
+        """``[[I, dt I], [0, I]]``."""
+        f = np.eye(6)
+        f[0, 3] = f[1, 4] = f[2, 5] = dt_s
+        return f
+
+    def Q(self, dt_s: float) -> FloatArray:
+        """Discretised white-noise acceleration."""
+        q = self.accel_noise_std_m_s2**2
+        block = q * np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
+        return np.asarray(np.kron(block, np.eye(3)), dtype=np.float64)
+
+    def initial_covariance(
+        self, position_cov_m2: FloatArray, velocity_std_m_s: float
+    ) -> FloatArray:
+        """Block diagonal: position block as given, velocity ``std^2 I``."""
+        p = np.zeros((6, 6))
+        p[:3, :3] = position_cov_m2
+        p[3, 3] = p[4, 4] = p[5, 5] = velocity_std_m_s**2
+        return p
+
+
+@dataclass(frozen=True, slots=True)
+class CameraMeasurement:
+    """One detection of the neighbour, in the observer's body frame."""
+
+    image_time_s: float
+    """When the image was taken, s (the time the measurement describes)."""
+    range_m: float
+    """Range observer -> neighbour, m."""
+    azimuth_rad: float
+    """atan2(y_b, x_b), rad, positive to the right."""
+    elevation_rad: float
+    """atan2(-z_b, hypot(x_b, y_b)), rad, positive up."""
+    range_std_m: float
+    """1-sigma range noise, m."""
+    angle_std_rad: float
+    """1-sigma noise of azimuth and of elevation, rad."""
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorParams:
+    """Gating, re-initialisation and start-up of the estimator."""
+
+    nis_gate: float = NIS_GATE_3DOF_999
+    """Reject a measurement whose NIS exceeds this (chi-square, 3 dof)."""
+    max_consecutive_rejections: int = 10
+    """After this many rejections in a row, re-initialise from the next measurement."""
+    initial_velocity_std_m_s: float = 10.0
+    """1-sigma of each velocity component of a new track (its mean is zero), m/s."""
+
+    def __post_init__(self) -> None:
+        if not self.nis_gate > 0.0:
+            raise ValueError("nis_gate must be positive")
+        if self.max_consecutive_rejections < 1:
+            raise ValueError("max_consecutive_rejections must be at least 1")
+        if not (
+            self.initial_velocity_std_m_s > 0.0 and math.isfinite(self.initial_velocity_std_m_s)
+        ):
+            raise ValueError("initial_velocity_std_m_s must be positive and finite")
+
+
+class UpdateOutcome(enum.Enum):
+    """What an update did with a measurement."""
+
+    INITIALISED = "initialised"
+    """Started (or restarted) the track from this measurement."""
+    ACCEPTED = "accepted"
+    """Predicted to the image time and corrected."""
+    REJECTED = "rejected"
+    """Predicted to the image time; the innovation failed the gate."""
+    OUT_OF_SEQUENCE = "out_of_sequence"
+    """Older than the filter's state: dropped."""
+    INVALID = "invalid"
+    """Non-finite values or non-positive range or stds: dropped."""
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorCounters:
+    """What happened to the measurements so far."""
+
+    accepted: int
+    """Measurements that corrected the state."""
+    rejected: int
+    """Measurements rejected by the innovation gate."""
+    out_of_sequence: int
+    """Measurements older than the state, dropped."""
+    invalid: int
+    """Malformed measurements, dropped."""
+    reinitialisations: int
+    """Track restarts after consecutive rejections (the first start not counted)."""
+    consecutive_rejections: int
+    """Rejections since the last accepted measurement or (re)start."""
+
+
+@dataclass(frozen=True, slots=True)
+class NeighbourEstimate:
+    """The neighbour's estimated state at one time."""
+
+    time_s: float
+    """Time the estimate is for, s."""
+    pos_ned_m: Vec3
+    """Position, m."""
+    vel_ned_m_s: Vec3
+    """Velocity, m/s."""
+    state: tuple[float, ...]
+    """The full state vector of the process model."""
+    covariance: FloatArray
+    """Its covariance (a copy; dim x dim)."""
+    pos_cov_trace_m2: float
+    """Trace of the position block, m^2."""
+    vel_cov_trace_m2_s2: float
+    """Trace of the velocity block, m^2/s^2."""
+
+
+def _body(rel: Vec3, chi_rad: float, gamma_rad: float) -> tuple[Vec3, Mat3]:
+    """``rel`` in the velocity frame, and that frame's axes (x_v, y_v, z_v) in NED."""
+    cc, sc = math.cos(chi_rad), math.sin(chi_rad)
+    cg, sg = math.cos(gamma_rad), math.sin(gamma_rad)
+    x_v = (cg * cc, cg * sc, -sg)
+    y_v = (-sc, cc, 0.0)
+    z_v = (sg * cc, sg * sc, cg)
+    rx, ry, rz = rel
+    body = (
+        x_v[0] * rx + x_v[1] * ry + x_v[2] * rz,
+        y_v[0] * rx + y_v[1] * ry,
+        z_v[0] * rx + z_v[1] * ry + z_v[2] * rz,
+    )
+    return body, (x_v, y_v, z_v)
+
+
+def _measure(rel: Vec3, chi_rad: float, gamma_rad: float) -> tuple[Vec3, Mat3]:
+    """z of ``rel`` and dz/d(rel) (3 x 3), in one pass."""
+    (xb, yb, zb), (x_v, y_v, z_v) = _body(rel, chi_rad, gamma_rad)
+    horizontal = math.hypot(xb, yb)
+    z = (math.hypot(horizontal, zb), math.atan2(yb, xb), math.atan2(-zb, horizontal))
+    horizontal = max(horizontal, _MIN_DISTANCE_M)
+    distance = max(z[0], _MIN_DISTANCE_M)
+    # Gradients in the body frame, rotated to NED by the rows of the axes:
+    # d/drel = sum_k d/db_k * axis_k.
+    inv_r = 1.0 / distance
+    az_x, az_y = -yb / horizontal**2, xb / horizontal**2
+    el_common = zb / (horizontal * distance**2)
+    el_x, el_y, el_z = xb * el_common, yb * el_common, -horizontal / distance**2
+    jacobian = (
+        (rel[0] * inv_r, rel[1] * inv_r, rel[2] * inv_r),
+        (
+            az_x * x_v[0] + az_y * y_v[0],
+            az_x * x_v[1] + az_y * y_v[1],
+            az_x * x_v[2],
+        ),
+        (
+            el_x * x_v[0] + el_y * y_v[0] + el_z * z_v[0],
+            el_x * x_v[1] + el_y * y_v[1] + el_z * z_v[1],
+            el_x * x_v[2] + el_z * z_v[2],
+        ),
+    )
+    return z, jacobian
+
+
+def measurement(
+    target_pos_ned_m: Vec3, observer_pos_ned_m: Vec3, chi_rad: float, gamma_rad: float
+) -> Vec3:
+    """``(range_m, azimuth_rad, elevation_rad)`` of a target seen by an observer."""
+    rel = (
+        target_pos_ned_m[0] - observer_pos_ned_m[0],
+        target_pos_ned_m[1] - observer_pos_ned_m[1],
+        target_pos_ned_m[2] - observer_pos_ned_m[2],
+    )
+    return _measure(rel, chi_rad, gamma_rad)[0]
+
+
+def measurement_jacobian(
+    target_pos_ned_m: Vec3, observer_pos_ned_m: Vec3, chi_rad: float, gamma_rad: float
+) -> Mat3:
+    """d(range, azimuth, elevation) / d(target position), rows per measurement."""
+    rel = (
+        target_pos_ned_m[0] - observer_pos_ned_m[0],
+        target_pos_ned_m[1] - observer_pos_ned_m[1],
+        target_pos_ned_m[2] - observer_pos_ned_m[2],
+    )
+    return _measure(rel, chi_rad, gamma_rad)[1]
+
+
+def inverse_measurement(
+    range_m: float,
+    azimuth_rad: float,
+    elevation_rad: float,
+    observer_pos_ned_m: Vec3,
+    chi_rad: float,
+    gamma_rad: float,
+) -> tuple[Vec3, Mat3]:
+    """The target position a measurement implies, and d(position)/d(range, az, el)."""
+    ca, sa = math.cos(azimuth_rad), math.sin(azimuth_rad)
+    ce, se = math.cos(elevation_rad), math.sin(elevation_rad)
+    _, (x_v, y_v, z_v) = _body((0.0, 0.0, 0.0), chi_rad, gamma_rad)
+    # Body-frame direction and its derivatives, each mapped to NED by the axes.
+    d_range = (ce * ca, ce * sa, -se)
+    d_az = (-range_m * ce * sa, range_m * ce * ca, 0.0)
+    d_el = (-range_m * se * ca, -range_m * se * sa, -range_m * ce)
+    columns = tuple(
+        tuple(b[0] * x_v[i] + b[1] * y_v[i] + b[2] * z_v[i] for i in range(3))
+        for b in (d_range, d_az, d_el)
+    )
+    pos = (
+        observer_pos_ned_m[0] + range_m * columns[0][0],
+        observer_pos_ned_m[1] + range_m * columns[0][1],
+        observer_pos_ned_m[2] + range_m * columns[0][2],
+    )
+    jacobian = (
+        (columns[0][0], columns[1][0], columns[2][0]),
+        (columns[0][1], columns[1][1], columns[2][1]),
+        (columns[0][2], columns[1][2], columns[2][2]),
+    )
+    return pos, jacobian
+
+
+def _wrapped_residual(z: FloatArray, hx: FloatArray) -> FloatArray:
+    """``z - hx`` with the azimuth residual wrapped into (-pi, pi].
+
+    Elevations lie in [-pi/2, pi/2], so their difference needs no wrapping.
+    """
+    y = z - hx
+    azimuth = float(y[1, 0])
+    if not -math.pi < azimuth <= math.pi:
+        y[1, 0] = wrap_pi(azimuth)
+    return y
+
+
+class _ExtendedKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
+    """filterpy's EKF without a control input.
+
+    ``predict_x`` is filterpy's documented extension point; the stock one adds
+    ``dot(B, u)`` of the unused control input on every prediction.
+    """
+
+    x: FloatArray
+    F: FloatArray
+
+    def predict_x(self, u: object = 0) -> None:
+        self.x = self.F @ self.x
+
+
+def _quadratic_form(y: list[float], m: list[list[float]]) -> float:
+    """``y^T M y`` for a 3-vector, in plain floats (cheaper than numpy at this size)."""
+    y0, y1, y2 = y
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    return (
+        y0 * (m00 * y0 + m01 * y1 + m02 * y2)
+        + y1 * (m10 * y0 + m11 * y1 + m12 * y2)
+        + y2 * (m20 * y0 + m21 * y1 + m22 * y2)
+    )
+
+
+def _valid(m: CameraMeasurement) -> bool:
+    isfinite = math.isfinite
+    return (
+        isfinite(m.image_time_s)
+        and isfinite(m.azimuth_rad)
+        and isfinite(m.elevation_rad)
+        and 0.0 < m.range_m < math.inf
+        and 0.0 < m.range_std_m < math.inf
+        and 0.0 < m.angle_std_rad < math.inf
+    )
+
+
+class NeighbourEstimator:
+    """Tracks one neighbour; time is always an argument."""
+
+    def __init__(self, model: ProcessModel, params: EstimatorParams | None = None) -> None:
+        self._model = model
+        self._params = EstimatorParams() if params is None else params
+        dim = model.dim
+        self._pos_idx = model.position_indices
+        self._vel_idx = model.velocity_indices
+        self._ekf = _ExtendedKalmanFilter(dim_x=dim, dim_z=3)
+        # Reused every update: filterpy copies z and only reads H, hx and R.
+        self._H = np.zeros((3, dim))
+        self._hx = np.zeros((3, 1))
+        self._z = np.zeros((3, 1))
+        self._ekf.R = np.zeros((3, 3))
+        self._cache: dict[int, tuple[FloatArray, FloatArray]] = {}
+        self._time_s: float | None = None
+        self._restart_pending = False
+        self._last_nis = math.nan
+        self._accepted = 0
+        self._rejected = 0
+        self._out_of_sequence = 0
+        self._invalid = 0
+        self._reinitialisations = 0
+        self._consecutive_rejections = 0
+
+    @property
+    def model(self) -> ProcessModel:
+        """The process model."""
+        return self._model
+
+    @property
+    def initialised(self) -> bool:
+        """Whether a track exists (the first measurement was seen)."""
+        return self._time_s is not None
+
+    @property
+    def time_s(self) -> float | None:
+        """Time of the filter's state, s; None before the first measurement."""
+        return self._time_s
+
+    @property
+    def last_nis(self) -> float:
+        """NIS of the last gated update (accepted or rejected); NaN before the first."""
+        return self._last_nis
+
+    @property
+    def counters(self) -> EstimatorCounters:
+        """Counts of what happened to the measurements."""
+        return EstimatorCounters(
+            accepted=self._accepted,
+            rejected=self._rejected,
+            out_of_sequence=self._out_of_sequence,
+            invalid=self._invalid,
+            reinitialisations=self._reinitialisations,
+            consecutive_rejections=self._consecutive_rejections,
+        )
+
+    def estimate(self) -> NeighbourEstimate | None:
+        """The state at the filter's own time; None before the first measurement."""
+        if self._time_s is None:
+            return None
+        return self._estimate(self._time_s, self._ekf.x, self._ekf.P.copy())
+
+    def predicted(self, time_s: float) -> NeighbourEstimate | None:
+        """The state extrapolated to ``time_s`` (>= the filter's time); the filter is unchanged."""
+        if self._time_s is None:
+            return None
+        dt = time_s - self._time_s
+        if dt < -_BACKWARDS_TOLERANCE_S:
+            raise ValueError(f"cannot predict back from {self._time_s} s to {time_s} s")
+        if dt <= 0.0:
+            return self._estimate(time_s, self._ekf.x, self._ekf.P.copy())
+        f, q = self._transition(dt)
+        return self._estimate(time_s, f @ self._ekf.x, f @ self._ekf.P @ f.T + q)
+
+    def update(
+        self,
+        m: CameraMeasurement,
+        observer_pos_ned_m: Vec3,
+        observer_chi_rad: float,
+        observer_gamma_rad: float,
+    ) -> UpdateOutcome:
+        """Use one measurement; the observer's pose is the one at ``m.image_time_s``."""
+        if not _valid(m):
+            self._invalid += 1
+            return UpdateOutcome.INVALID
+        if self._time_s is not None and m.image_time_s < self._time_s:
+            self._out_of_sequence += 1
+            return UpdateOutcome.OUT_OF_SEQUENCE
+        if self._time_s is None or self._restart_pending:
+            if self._restart_pending:
+                self._reinitialisations += 1
+            self._initialise(m, observer_pos_ned_m, observer_chi_rad, observer_gamma_rad)
+            return UpdateOutcome.INITIALISED
+
+        ekf = self._ekf
+        dt = m.image_time_s - self._time_s
+        if dt > 0.0:
+            ekf.F, ekf.Q = self._transition(dt)
+            ekf.predict()
+            self._time_s = m.image_time_s
+        x_pred, p_pred = ekf.x, ekf.P
+
+        px, py, pz = self._pos_idx
+        state = x_pred[:, 0].tolist()
+        rel = (
+            state[px] - observer_pos_ned_m[0],
+            state[py] - observer_pos_ned_m[1],
+            state[pz] - observer_pos_ned_m[2],
+        )
+        h, jac = _measure(rel, observer_chi_rad, observer_gamma_rad)
+        H, hx, z, R = self._H, self._hx, self._z, ekf.R
+        for row in range(3):
+            hx[row, 0] = h[row]
+            H[row, px], H[row, py], H[row, pz] = jac[row]
+        z[0, 0], z[1, 0], z[2, 0] = m.range_m, m.azimuth_rad, m.elevation_rad
+        R[0, 0] = m.range_std_m**2
+        R[1, 1] = R[2, 2] = m.angle_std_rad**2
+        ekf.update(z, self._jacobian_at, self._hx_at, residual=_wrapped_residual)
+
+        nis = _quadratic_form(ekf.y[:, 0].tolist(), ekf.SI.tolist())
+        self._last_nis = nis
+        if nis > self._params.nis_gate:
+            # filterpy assigns new arrays in update, so the predicted ones are intact.
+            ekf.x, ekf.P = x_pred, p_pred
+            self._rejected += 1
+            self._consecutive_rejections += 1
+            if self._consecutive_rejections >= self._params.max_consecutive_rejections:
+                self._restart_pending = True
+            return UpdateOutcome.REJECTED
+        self._accepted += 1
+        self._consecutive_rejections = 0
+        return UpdateOutcome.ACCEPTED
+
+    def _jacobian_at(self, _x: FloatArray) -> FloatArray:
+        return self._H
+
+    def _hx_at(self, _x: FloatArray) -> FloatArray:
+        return self._hx
+
+    def _transition(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
+        key = round(dt_s / _DT_QUANTUM_S)
+        cached = self._cache.get(key)
+        if cached is None:
+            if len(self._cache) >= _MAX_CACHED_DTS:
+                self._cache.clear()
+            dt_q = key * _DT_QUANTUM_S
+            cached = (self._model.F(dt_q), self._model.Q(dt_q))
+            self._cache[key] = cached
+        return cached
+
+    def _initialise(
+        self, m: CameraMeasurement, observer_pos_ned_m: Vec3, chi_rad: float, gamma_rad: float
+    ) -> None:
+        pos, jac = inverse_measurement(
+            m.range_m, m.azimuth_rad, m.elevation_rad, observer_pos_ned_m, chi_rad, gamma_rad
+        )
+        j = np.array(jac)
+        r = np.diag([m.range_std_m**2, m.angle_std_rad**2, m.angle_std_rad**2])
+        x = np.zeros((self._model.dim, 1))
+        for i, value in zip(self._pos_idx, pos, strict=True):
+            x[i, 0] = value
+        self._ekf.x = x
+        self._ekf.P = self._model.initial_covariance(
+            j @ r @ j.T, self._params.initial_velocity_std_m_s
+        )
+        self._time_s = m.image_time_s
+        self._restart_pending = False
+        self._consecutive_rejections = 0
+
+    def _estimate(self, time_s: float, x: FloatArray, p: FloatArray) -> NeighbourEstimate:
+        """Package a state and a covariance the caller owns (it is not copied)."""
+        px, py, pz = self._pos_idx
+        vx, vy, vz = self._vel_idx
+        state = x[:, 0].tolist()
+        variances = p.diagonal().tolist()
+        return NeighbourEstimate(
+            time_s=time_s,
+            pos_ned_m=(state[px], state[py], state[pz]),
+            vel_ned_m_s=(state[vx], state[vy], state[vz]),
+            state=tuple(state),
+            covariance=p,
+            pos_cov_trace_m2=variances[px] + variances[py] + variances[pz],
+            vel_cov_trace_m2_s2=variances[vx] + variances[vy] + variances[vz],
+        )
