@@ -91,6 +91,8 @@ class Vehicle:
         self.failsafe = False
         self.setpoint: AccelSetpoint | None = None
         self.setpoint_time_s: float | None = None
+        self.offboard_since_s: float | None = 0.0 if self.flight.mode == MainMode.OFFBOARD else None
+        """Entering offboard starts the setpoint-loss timer too (a vehicle may boot in it)."""
         self.counters = VehicleCounters()
         self.streams = {
             Link.COMPANION: StreamSchedule(plant.telemetry.companion, plant.dt_s),
@@ -157,7 +159,10 @@ class Vehicle:
 
     def tick(self, k: Kinematics) -> None:
         """Run the setpoint-loss failsafe at simulation time ``k.time_s``."""
-        if self.flight.mode == MainMode.OFFBOARD and not self.setpoint_fresh(k.time_s):
+        if self.flight.mode != MainMode.OFFBOARD:
+            return
+        last = max(self.setpoint_time_s or 0.0, self.offboard_since_s or 0.0)
+        if k.time_s - last > self.config.setpoint_timeout_s:
             self.failsafe = True
             self.counters.failsafes += 1
             self._event(Event.SETPOINT_LOST, k, severity=mavlink.MAV_SEVERITY_CRITICAL)
@@ -166,9 +171,11 @@ class Vehicle:
         conditions = Conditions(
             in_air=self.in_air(k.speed_m_s), setpoint_fresh=self.setpoint_fresh(k.time_s)
         )
+        before = self.flight.mode
         self.flight, result, text = flight_modes.apply(self.flight, event, conditions)
-        if self.flight.mode == MainMode.OFFBOARD:
+        if self.flight.mode == MainMode.OFFBOARD and before != MainMode.OFFBOARD:
             self.failsafe = False
+            self.offboard_since_s = k.time_s
         if text is not None:
             self.outbox.append((None, telemetry_messages.statustext(severity, text)))
         return result

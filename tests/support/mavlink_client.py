@@ -6,17 +6,19 @@ through mavutil, a different stack, the way users' tools would.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
+from collections.abc import Iterator
 from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 
-from mavlink_dialect.generated import formation as _dialect  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.dialects import v20
 
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects import v20  # noqa: E402
+from mavlink_dialect.generated import formation as _dialect
 
 # mavutil.set_dialect imports pymavlink.dialects.v20.<name>; point it at the
 # generated module instead of letting it generate one into site-packages.
@@ -60,3 +62,13 @@ def announce(conn: Any, timeout_s: float = 20.0, until: str = "HEARTBEAT") -> An
         if msg is not None:
             return msg
     raise AssertionError(f"no {until} within {timeout_s} s")
+
+
+@contextlib.contextmanager
+def connected(url: str, source_system: int = 255, source_component: int = 190) -> Iterator[Any]:
+    """``connect`` as a context manager that always closes the connection."""
+    conn = connect(url, source_system, source_component)
+    try:
+        yield conn
+    finally:
+        conn.close()

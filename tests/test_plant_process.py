@@ -1,0 +1,257 @@
+"""The real plant process driven by a scripted pymavlink client over loopback UDP."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from mavlink_dialect.setpoint import accel_setpoint_message, velocity_frame_to_ned
+from tests.support.mavlink_client import announce, connected, mavlink
+from tests.support.processes import FORMATION, started, wait_until
+from tests.support.scenarios import ports_of, scenario_dict, write_scenario
+
+pytestmark = pytest.mark.processes
+
+Accel = tuple[float, float, float]
+
+
+def one_uav(**changes: Any) -> dict[str, Any]:
+    data = scenario_dict("case1", **changes)
+    data["vehicles"] = [
+        {
+            "sysid": 1,
+            "role": "leader",
+            "initial": {"pos_ned_m": [0, 0, -20], "v_m_s": 2.0, "chi_deg": 0},
+        }
+    ]
+    return data
+
+
+def plant_args(path: Path, out: Path, *extra: str) -> list[str]:
+    return [*FORMATION, "plant", "--scenario", str(path), "--out", str(out), *extra]
+
+
+def fly(conn: Any, accel: Callable[[Any, Any], Accel | None], sysid: int = 1) -> int:
+    """Answer every LOCAL_POSITION_NED + ATTITUDE pair until the plant stops sending.
+
+    ``accel(local_position, attitude)`` gives the paper's velocity-frame input
+    to command, or None to stay silent.
+    """
+    answered = 0
+    attitude = None
+    while True:
+        msg = conn.recv_match(type=["LOCAL_POSITION_NED", "ATTITUDE"], blocking=True, timeout=3)
+        if msg is None:
+            return answered
+        if msg.get_type() == "ATTITUDE":
+            attitude = msg
+            continue
+        position = msg
+        attitude = conn.recv_match(type="ATTITUDE", blocking=True, timeout=3)
+        if attitude is None:
+            return answered
+        wanted = accel(position, attitude)
+        if wanted is None:
+            continue
+        ned = velocity_frame_to_ned(*wanted, attitude.yaw, attitude.pitch)
+        conn.mav.send(accel_setpoint_message(position.time_boot_ms, sysid, 1, ned))
+        answered += 1
+
+
+def truth(run: Path) -> list[dict[str, str]]:
+    with open(run / "truth.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def run_scripted(
+    tmp: Path, data: dict[str, Any], accel: Callable[[Any, Any], Accel | None], name: str
+) -> Path:
+    path = write_scenario(tmp, data, f"{name}.yaml")
+    link, _ = ports_of(path)
+    out = tmp / name
+    with started(plant_args(path, out, "--lockstep"), tmp, name) as plant:
+        with connected(f"udpout:127.0.0.1:{link}", 1, 191) as conn:
+            announce(conn)  # the step-0 telemetry follows the HEARTBEAT in its datagram
+            fly(conn, accel)
+        assert plant.wait(30) == 0, plant.output()
+    return out
+
+
+CONSTANT: Accel = (0.3, -0.1, 0.8)
+
+
+def test_constant_inputs_match_an_independent_integration(tmp_path: Path) -> None:
+    out = run_scripted(tmp_path, one_uav(duration_s=3.0), lambda p, a: CONSTANT, "constant")
+    rows = truth(out)
+    assert len(rows) == 300
+    applied = np.array([[float(r[k]) for k in ("a_x_m_s2", "a_y_m_s2", "a_z_m_s2")] for r in rows])
+    assert np.allclose(applied, CONSTANT, atol=1e-5)  # float32 on the wire
+
+    def eq1(_t: float, s: np.ndarray) -> list[float]:
+        x, y, z, v, chi, g = s
+        a_x, a_y, a_z = CONSTANT
+        return [
+            v * math.cos(g) * math.cos(chi),
+            v * math.cos(g) * math.sin(chi),
+            -v * math.sin(g),
+            a_x,
+            a_z / v,
+            -a_y / v,
+        ]
+
+    times = np.array([float(r["t_s"]) for r in rows])
+    ref = solve_ivp(
+        eq1, (0, times[-1]), [0, 0, -20, 2.0, 0, 0], t_eval=times, rtol=1e-11, atol=1e-12
+    )
+    states = np.array(
+        [
+            [float(r[k]) for k in ("x_m", "y_m", "z_m", "v_m_s", "chi_rad", "gamma_rad")]
+            for r in rows
+        ]
+    )
+    assert np.abs(states - ref.y.T).max() < 1e-4
+
+
+def test_a_repeated_lockstep_run_is_bit_identical(tmp_path: Path) -> None:
+    def weave(position: Any, attitude: Any) -> Accel:
+        return (math.sin(position.time_boot_ms / 300.0), 0.2, 2.0 * math.cos(position.x))
+
+    data = scenario_dict("case1", duration_s=2.0)
+    for v in data["vehicles"][1:]:
+        v["companion"] = False  # only UAV 1 has a (scripted) companion
+    first = run_scripted(tmp_path, data, weave, "a")
+    second = run_scripted(tmp_path, data, weave, "b")
+    assert (first / "truth.csv").read_bytes() == (second / "truth.csv").read_bytes()
+    assert len(truth(first)) == 4 * 200
+
+
+def test_failsafe_fires_at_the_timeout_in_lockstep(tmp_path: Path) -> None:
+    data = one_uav(duration_s=3.0, lockstep={"step_timeout_s": 0.2})
+    out = run_scripted(
+        tmp_path, data, lambda p, a: (0.0, 0.0, 0.0) if p.time_boot_ms < 500 else None, "fs"
+    )
+    rows = truth(out)
+    modes = {round(float(r["t_s"]), 2): r["mode"] for r in rows}
+    assert modes[1.49] == "OFFBOARD"  # last setpoint at t = 0.49 s
+    assert modes[1.5] == "POSCTL"
+    counters = json.loads((out / "counters.json").read_text())
+    assert counters["vehicles"]["1"]["failsafes"] == 1
+    assert counters["vehicles"]["1"]["lockstep_misses"] == 1  # then it stops waiting for it
+
+
+def tlog_messages(path: Path, msg_type: str) -> list[str]:
+    """Lines of pymavlink's own mavlogdump.py for one message type."""
+    result = subprocess.run(
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", msg_type, str(path)],
+        capture_output=True,
+        text=True,
+        env={"MAVLINK20": "1", "PATH": "/usr/bin:/bin"},
+        check=True,
+        timeout=60,
+    )
+    return result.stdout.splitlines()
+
+
+def test_failsafe_fires_at_the_timeout_in_real_time(tmp_path: Path) -> None:
+    data = one_uav(duration_s=3.0)
+    path = write_scenario(tmp_path, data)
+    link, _ = ports_of(path)
+    out = tmp_path / "rt"
+    with started(plant_args(path, out, "--realtime"), tmp_path, "plant") as plant:
+        with connected(f"udpout:127.0.0.1:{link}", 1, 191) as conn:
+            announce(conn, until="LOCAL_POSITION_NED")
+            fly(conn, lambda p, a: (0.0, 0.0, 0.0) if p.time_boot_ms < 800 else None)
+        assert plant.wait(30) == 0, plant.output()
+    sent = tlog_messages(out / "telemetry.tlog", "SET_POSITION_TARGET_LOCAL_NED")
+    last_setpoint_s = (
+        max(float(line.split("time_boot_ms : ")[1].split(",")[0]) for line in sent) / 1000
+    )
+    first_posctl = min(float(r["t_s"]) for r in truth(out) if r["mode"] == "POSCTL")
+    # Setpoints are stamped with the telemetry they answer; they arrive within a step or two.
+    assert 1.0 < first_posctl - last_setpoint_s <= 1.0 + 0.05
+
+
+def test_garbage_on_every_port_is_counted_and_dropped(tmp_path: Path) -> None:
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    gcs.settimeout(10)
+    request = contextlib.closing(gcs)
+    data = scenario_dict("case1", duration_s=4.0)
+    data["vehicles"] = data["vehicles"][:2]
+    for v in data["vehicles"]:
+        v["companion"] = False
+    path = write_scenario(tmp_path, data)
+    link, _ = ports_of(path)
+    out = tmp_path / "garbage"
+    args = plant_args(path, out, "--realtime", "--gcs", f"udpout:127.0.0.1:{gcs.getsockname()[1]}")
+    rng = np.random.default_rng(3)
+    with request, started(args, tmp_path, "plant") as plant:
+        _, plant_gcs = gcs.recvfrom(65535)
+        bad_crc = bytearray(
+            mavlink.MAVLink_heartbeat_message(18, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None, 1, 191))
+        )
+        bad_crc[-2] ^= 0xFF
+        junk = [
+            bytes(rng.integers(0, 256, int(n), dtype=np.uint8)) for n in rng.integers(1, 300, 40)
+        ]
+        for target in [("127.0.0.1", link), ("127.0.0.1", link + 1), plant_gcs]:
+            for datagram in [*junk, bytes(bad_crc)]:
+                gcs.sendto(datagram, target)
+        with connected(f"udpout:127.0.0.1:{link + 1}", 2, 191) as conn:
+            announce(conn, until="LOCAL_POSITION_NED")  # the link still works
+        assert plant.wait(30) == 0, plant.output()
+    counters = json.loads((out / "counters.json").read_text())["plant"]
+    assert counters["link_error_bad_crc"] >= 2  # junk starting with 0xFD may fail its CRC too
+    assert counters["gcs_error_bad_crc"] >= 1
+    assert counters["link_datagrams_with_errors"] == 2 * 41
+    assert counters["gcs_datagrams_with_errors"] == 41
+
+
+def test_sigterm_stops_cleanly_with_every_record_flushed(tmp_path: Path) -> None:
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    gcs.bind(("127.0.0.1", 0))
+    request = contextlib.closing(gcs)
+    data = one_uav(duration_s=600.0)
+    data["vehicles"][0]["companion"] = False
+    path = write_scenario(tmp_path, data)
+    out = tmp_path / "stopped"
+    port = gcs.getsockname()[1]
+    args = plant_args(path, out, "--realtime", "--progress", "--gcs", f"udpout:127.0.0.1:{port}")
+    with request, started(args, tmp_path, "plant") as plant:
+        wait_until(lambda: "progress t=2" in plant.output(), 20, "two seconds of simulation")
+        plant.signal(signal.SIGTERM)
+        assert plant.wait(10) == 0
+    rows = truth(out)
+    assert len(rows) >= 200
+    assert [float(r["t_s"]) for r in rows] == pytest.approx([i * 0.01 for i in range(len(rows))])
+    counters = json.loads((out / "counters.json").read_text())
+    assert counters["steps"] == len(rows)
+    assert counters["runner"]["mode"] == "realtime"
+    heartbeats = tlog_messages(out / "telemetry.tlog", "HEARTBEAT")
+    assert len(heartbeats) == math.floor(len(rows) * 0.01) + 1  # 1 Hz from t = 0 on
+
+
+def test_a_taken_port_is_a_one_line_error(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, one_uav())
+    link, _ = ports_of(path)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as blocker:
+        blocker.bind(("127.0.0.1", link))
+        result = subprocess.run(
+            plant_args(path, tmp_path / "x"), capture_output=True, text=True, timeout=60
+        )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1
+    assert f"cannot bind udp 127.0.0.1:{link}" in result.stderr
