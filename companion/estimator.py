@@ -2,8 +2,10 @@
 
 The state is the neighbour's NED position and velocity (and whatever else a
 pluggable :class:`ProcessModel` adds); the constant-velocity model of
-Eqs. (4)/(6) is provided, with continuous white-noise-acceleration process
-noise. The filter is filterpy's ``ExtendedKalmanFilter``; this module feeds it
+Eqs. (4)/(6) is provided, with piecewise-constant white-acceleration process
+noise (the acceleration is constant over each prediction, zero-mean, with
+standard deviation sigma_a in m/s^2 -- the unit the scenarios give it in).
+The filter is filterpy's ``ExtendedKalmanFilter``; this module feeds it
 the measurement model NOTES.md fixes (Eqs. 7-9 as printed mix up B and H):
 
 * ``z = (range, azimuth, elevation)`` of ``rel = p_neighbour - p_own`` in the
@@ -40,6 +42,7 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
+from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import ExtendedKalmanFilter
 
 from mavlink_dialect.telemetry import wrap_pi
@@ -100,13 +103,20 @@ class ProcessModel(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class ConstantVelocityModel:
-    """Constant velocity (Eqs. 4/6), continuous white-noise acceleration per axis.
+    """Constant velocity (Eqs. 4/6) with piecewise-constant white acceleration per axis.
 
-    State ``[x, y, z, vx, vy, vz]``; ``Q = sigma_a^2 [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]``.
+    State ``[x, y, z, vx, vy, vz]``; over a prediction of dt the neighbour's
+    acceleration is an unknown constant of standard deviation sigma_a per
+    axis, so ``Q = sigma_a^2 G G^T`` with ``G = [dt^2/2 I; dt I]`` (Bar-Shalom's
+    discrete white-noise acceleration, filterpy's ``Q_discrete_white_noise``).
+    A continuous white-noise model with intensity sigma_a^2 would let the
+    velocity random-walk by sigma_a sqrt(dt) every step -- 0.2 m/s per 10 ms
+    step for the scenarios' 2 m/s^2 -- and that noise, through the
+    differentiators, saturates the followers' inputs.
     """
 
     accel_noise_std_m_s2: float
-    """sigma_a: the white acceleration's intensity is sigma_a^2, (m/s^2)^2 per Hz."""
+    """sigma_a, m/s^2."""
 
     @property
     def dim(self) -> int:
@@ -130,10 +140,11 @@ class ConstantVelocityModel:
         return f
 
     def Q(self, dt_s: float) -> FloatArray:
-        """Discretised white-noise acceleration."""
-        q = self.accel_noise_std_m_s2**2
-        block = q * np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
-        return np.asarray(np.kron(block, np.eye(3)), dtype=np.float64)
+        """``sigma_a^2 G G^T``, positions first."""
+        q = Q_discrete_white_noise(
+            dim=2, dt=dt_s, var=self.accel_noise_std_m_s2**2, block_size=3, order_by_dim=False
+        )
+        return np.asarray(q, dtype=np.float64)
 
     def initial_covariance(
         self, position_cov_m2: FloatArray, velocity_std_m_s: float

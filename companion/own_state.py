@@ -6,12 +6,15 @@ one may not, and then the state takes the position's stamp). A short history
 gives the vehicle's pose at a camera image's time: positions by cubic
 Hermite interpolation through the velocities, angles linearly (course
 unwrapped); past the newest state, positions are extrapolated with its
-velocity and the angles held.
+velocity and the angles with the body rates of its ATTITUDE
+(``chidot = r cos g - p sin g``, ``gammadot = q`` for a body frame without
+bank).
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -72,7 +75,12 @@ class OwnStateTracker:
         if time_s >= t_last:
             dt = time_s - t_last
             pos = tuple(p + v * dt for p, v in zip(last.pos_ned_m, last.vel_ned_m_s, strict=True))
-            return Pose((pos[0], pos[1], pos[2]), last.chi_rad, last.gamma_rad)
+            chi_rate, gamma_rate = self._angle_rates()
+            return Pose(
+                (pos[0], pos[1], pos[2]),
+                last.chi_rad + chi_rate * dt,
+                last.gamma_rad + gamma_rate * dt,
+            )
         t_first, first = self._history[0]
         if time_s <= t_first:
             return Pose(first.pos_ned_m, first.chi_rad, first.gamma_rad)
@@ -80,6 +88,16 @@ class OwnStateTracker:
             if older[0] <= time_s <= newer[0]:
                 return _interpolate(older, newer, time_s)
         raise AssertionError("history is ordered")
+
+    def _angle_rates(self) -> tuple[float, float]:
+        att = self._attitude
+        if att is None:
+            return 0.0, 0.0
+        g = float(att.pitch)
+        return (
+            float(att.yawspeed) * math.cos(g) - float(att.rollspeed) * math.sin(g),
+            float(att.pitchspeed),
+        )
 
 
 def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: float) -> Pose:
@@ -97,4 +115,3 @@ def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: f
     chi = s0.chi_rad + u * wrap_pi(s1.chi_rad - s0.chi_rad)
     gamma = s0.gamma_rad + u * (s1.gamma_rad - s0.gamma_rad)
     return Pose((pos[0], pos[1], pos[2]), chi, gamma)
-

@@ -43,7 +43,12 @@ controller:
     b: [0.5, 0.5, 0.5]
     rho: [5.0, 5.0, 5.0]
     boundary_layer: null
-  differentiator: {form: paper, R: 20.0}
+  # Eq. (11) in the paper's form. The paper starts it at x1 = x2 = 0; started
+  # so, its first outputs are spikes of about R * n(0) (chi_d is about 1 rad)
+  # that saturate every input and, along case 3's four-deep chains, keep the
+  # last followers from settling for 12 s or more. It starts at its first input
+  # instead (x1 = n(0), x2 = 0); `initial: zero` is the paper's.
+  differentiator: {form: paper, R: 20.0, initial: first_input}
 
 estimator:
   process_model: constant_velocity

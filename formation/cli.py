@@ -68,6 +68,49 @@ def cmd_plant(args: argparse.Namespace) -> int:
         return EXIT_CONFIG
 
 
+def cmd_companion(args: argparse.Namespace) -> int:
+    from companion.config import CompanionConfig
+    from companion.runner import CompanionRunner, CompanionStartError
+    from formation.config_loading import load_mapping, validate
+
+    if (args.scenario is None) == (args.config is None):
+        raise ConfigError("give either --scenario FILE --uav SYSID or --config FILE")
+    if args.config is not None:
+        config = validate(CompanionConfig, load_mapping(Path(args.config)), args.config)
+    else:
+        from formation.scenario import companion_config, load_scenario
+
+        if args.uav is None:
+            raise ConfigError("--scenario needs --uav SYSID")
+        scenario = load_scenario(Path(args.scenario))
+        lockstep = True if args.lockstep_flag is None else args.lockstep_flag
+        config = companion_config(scenario, args.uav, lockstep=lockstep)
+    config = _network_overrides(config, args)
+    stats = Path(args.stats) if args.stats else None
+    try:
+        return CompanionRunner(config, stats).run()
+    except CompanionStartError as exc:
+        print(f"formation companion: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+
+def _network_overrides(config: Any, args: argparse.Namespace) -> Any:
+    network = config.network
+    autopilot, camera = network.autopilot, network.camera_listen
+    if args.plant_host is not None:
+        autopilot = autopilot.model_copy(update={"host": args.plant_host})
+    if args.plant_port is not None:
+        autopilot = autopilot.model_copy(update={"port": args.plant_port})
+    if args.camera_port is not None:
+        camera = camera.model_copy(update={"port": args.camera_port})
+    updates: dict[str, Any] = {
+        "network": network.model_copy(update={"autopilot": autopilot, "camera_listen": camera})
+    }
+    if args.config is not None and args.lockstep_flag is not None:
+        updates["lockstep"] = args.lockstep_flag
+    return config.model_copy(update=updates)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation",
@@ -83,6 +126,25 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--progress", action="store_true", help="print progress lines")
     _add_overrides(plant)
     plant.set_defaults(func=cmd_plant)
+
+    companion = sub.add_parser("companion", help="run the flight code of one UAV")
+    companion.add_argument(
+        "--scenario", metavar="FILE", help="take this UAV's settings from a scenario"
+    )
+    companion.add_argument(
+        "--uav", type=int, metavar="SYSID", help="the UAV's system id (with --scenario)"
+    )
+    companion.add_argument("--config", metavar="FILE", help="a companion-only settings file")
+    clock = companion.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", dest="lockstep_flag", action="store_const", const=True)
+    clock.add_argument("--realtime", dest="lockstep_flag", action="store_const", const=False)
+    companion.add_argument("--plant-host", help="override the autopilot's host")
+    companion.add_argument("--plant-port", type=int, help="override the autopilot's link port")
+    companion.add_argument("--camera-port", type=int, help="override the camera listen port")
+    companion.add_argument(
+        "--stats", metavar="FILE", help="write counters and latencies here at exit"
+    )
+    companion.set_defaults(func=cmd_companion, lockstep_flag=None)
     return parser
 
 

@@ -142,15 +142,14 @@ def test_constant_velocity_model_closed_form() -> None:
     assert f @ np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0]) == pytest.approx(
         [1.4, 2.5, 3.6, 4.0, 5.0, 6.0]
     )
-    assert q[0, 0] == pytest.approx(4.0 * dt**3 / 3)
-    assert q[1, 4] == pytest.approx(4.0 * dt**2 / 2)
-    assert q[5, 5] == pytest.approx(4.0 * dt)
+    # A constant acceleration w over dt moves the state by G w, G = [dt^2/2; dt].
+    assert q[0, 0] == pytest.approx(4.0 * dt**4 / 4)
+    assert q[1, 4] == pytest.approx(4.0 * dt**3 / 2)
+    assert q[5, 5] == pytest.approx(4.0 * dt**2)
     assert q[0, 1] == 0.0
-    assert np.all(np.linalg.eigvalsh(q) > 0)
-    # The discretisation is exact: two steps compose into one.
+    g = np.vstack([dt**2 / 2 * np.eye(3), dt * np.eye(3)])
+    assert q == pytest.approx(4.0 * g @ g.T)
     a, b = 0.004, 0.006
-    composed = model.F(b) @ model.Q(a) @ model.F(b).T + model.Q(b)
-    assert composed == pytest.approx(model.Q(a + b), rel=1e-12)
     assert model.F(a) @ model.F(b) == pytest.approx(model.F(a + b))
 
 
@@ -430,28 +429,34 @@ def observer_at(t: float) -> tuple[Vec3, float, float]:
 
 
 def monte_carlo(seed: int, stamp_with_arrival_time: bool) -> Trial:
-    """The target flies the model exactly: constant velocity plus white acceleration."""
+    """The target flies the model exactly: from one image to the next, a constant
+    acceleration drawn with standard deviation SIGMA_A per axis."""
     rng = np.random.default_rng(seed)
     model = ConstantVelocityModel(SIGMA_A)
     shape = (RUNS, FRAMES)
     out = Trial(np.full(shape, np.nan), np.full(shape, np.nan), np.full(shape, np.nan))
-    chol = {dt: np.linalg.cholesky(model.Q(dt)) for dt in (LATENCY_S, FRAME_S - LATENCY_S)}
+
+    def fly(state: np.ndarray, dt: float, accel: np.ndarray) -> np.ndarray:
+        return model.F(dt) @ state + np.concatenate([dt**2 / 2 * accel, dt * accel])
+
     for run in range(RUNS):
         est = NeighbourEstimator(model, EstimatorParams(initial_velocity_std_m_s=15.0))
         start, _, _ = observer_at(0.0)
         truth = np.array([start[0] + 8.0, start[1] + 3.0, start[2] - 1.0, 9.0, 3.5, -0.5])
         t = 0.0  # image time of the frame being processed
+        accel = SIGMA_A * rng.standard_normal(3)
         for k in range(FRAMES):
             if k:
                 dt = FRAME_S - LATENCY_S  # from the last arrival to this image
-                truth = model.F(dt) @ truth + chol[dt] @ rng.standard_normal(6)
+                truth = fly(truth, dt, accel)
                 t += dt
+                accel = SIGMA_A * rng.standard_normal(3)  # until the next image
             observer, chi, gamma = observer_at(t)
             target = (float(truth[0]), float(truth[1]), float(truth[2]))
             m = noisy_camera(rng, t, target, observer, chi, gamma)
             truth_at_image = truth
             # The frame arrives LATENCY_S later; the target moves on meanwhile.
-            truth = model.F(LATENCY_S) @ truth + chol[LATENCY_S] @ rng.standard_normal(6)
+            truth = fly(truth, LATENCY_S, accel)
             t += LATENCY_S
             if stamp_with_arrival_time:
                 m = dataclasses.replace(m, image_time_s=t)

@@ -101,7 +101,7 @@ def test_constant_inputs_match_an_independent_integration(tmp_path: Path) -> Non
     assert np.allclose(applied, CONSTANT, atol=1e-5)  # float32 on the wire
 
     def eq1(_t: float, s: np.ndarray) -> list[float]:
-        x, y, z, v, chi, g = s
+        _x, _y, _z, v, chi, g = s
         a_x, a_y, a_z = CONSTANT
         return [
             v * math.cos(g) * math.cos(chi),
@@ -250,7 +250,11 @@ def test_a_taken_port_is_a_one_line_error(tmp_path: Path) -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as blocker:
         blocker.bind(("127.0.0.1", link))
         result = subprocess.run(
-            plant_args(path, tmp_path / "x"), capture_output=True, text=True, timeout=60
+            plant_args(path, tmp_path / "x"),
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
         )
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1

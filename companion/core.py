@@ -1,0 +1,405 @@
+"""One companion computer as a state machine without I/O.
+
+Datagrams in (``receive_link`` from the autopilot, ``receive_camera`` from the
+camera), datagrams out (``take_outgoing``, all to the autopilot), and timers
+(``next_timer_s``, ``handle_timer``); ``now_s`` is the runner's clock. The data
+path: camera packet -> estimator -> controller -> setpoint.
+
+The estimator needs the vehicle's own pose at each image's time. In lockstep
+a camera packet waits for the telemetry of its step and the pose is
+interpolated; in real time it is used at once, with the pose extrapolated
+from the latest telemetry by its rates (a few milliseconds).
+
+When does it control?
+
+* Lockstep: once per telemetry step -- when LOCAL_POSITION_NED and ATTITUDE
+  of a new ``time_boot_ms`` have both arrived -- with exactly one setpoint
+  stamped with that time. Camera packets of the step are used just before
+  (the plant sends them before the step's telemetry). Everything timed --
+  heartbeats, command retries -- runs on the vehicle's time, so a run
+  repeats exactly.
+* Real time: a setpoint goes out at once when a camera packet of the
+  reference has been used, and otherwise every control period (the stream an
+  autopilot's offboard mode needs). Steps closer than half a period to the
+  previous one only update the estimator, so the differentiators see a
+  steady step. The control time is the vehicle's: the last telemetry stamp
+  plus the time since it arrived.
+
+The reference's state: before it is ever seen the UAV flies level at cruise
+speed (``NO_REFERENCE``); with measurements younger than
+``TRACKING_TIMEOUT_S`` it is ``TRACKING``; then ``COASTING`` on the
+estimator's prediction for ``coast_time_s``; then ``LOST`` (level at cruise
+speed again) until the next detection, which restarts the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Callable
+
+from companion.config import CompanionConfig, SeriesConfig
+from companion.controller import (
+    ControllerGains,
+    ControlOutput,
+    FormationController,
+    level_flight_accel,
+    step_leader,
+)
+from companion.differentiator import DifferentiatorForm
+from companion.engagement import Engagement
+from companion.estimator import (
+    CameraMeasurement,
+    ConstantVelocityModel,
+    EstimatorParams,
+    NeighbourEstimate,
+    NeighbourEstimator,
+    UpdateOutcome,
+)
+from companion.own_state import OwnStateTracker
+from companion.trajectory import DesiredPath, Harmonic, Series
+from mavlink_dialect.codec import MavCodec, MavMessage
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
+from mavlink_dialect.setpoint import accel_setpoint_message, velocity_frame_to_ned
+from mavlink_dialect.telemetry import OwnState, time_boot_ms
+
+TRACKING_TIMEOUT_S = 0.1
+"""A reference not measured for longer than this is coasting."""
+HEARTBEAT_PERIOD_S = 1.0
+NAN3 = (math.nan, math.nan, math.nan)
+
+
+def controller_gains(config: CompanionConfig) -> ControllerGains:
+    c = config.controller
+    phi = c.inner.boundary_layer
+    return ControllerGains(
+        a_m_s=c.outer.a,
+        rho_per_m=c.outer.rho,
+        k_per_s=c.inner.k,
+        tau=c.inner.tau,
+        b=c.inner.b,
+        rho_inner=c.inner.rho,
+        a_max_m_s2=config.limits.a_max_m_s2,
+        v_min_m_s=config.limits.v_min_m_s,
+        dt_s=config.control_period_s,
+        differentiator_r_per_s=c.differentiator.R,
+        differentiator_form=DifferentiatorForm.PAPER
+        if c.differentiator.form == "paper"
+        else DifferentiatorForm.CRITICAL,
+        differentiator_initialise_on_first_input=c.differentiator.initial == "first_input",
+        boundary_layer=None if phi is None else (phi, phi, phi),
+    )
+
+
+def desired_path(config: CompanionConfig) -> DesiredPath | None:
+    if config.path is None:
+        return None
+
+    def series(s: SeriesConfig) -> Series:
+        return Series(
+            poly=s.poly,
+            sines=tuple(Harmonic(t.amplitude, t.wavenumber, t.phase_rad) for t in s.sin),
+            cosines=tuple(Harmonic(t.amplitude, t.wavenumber, t.phase_rad) for t in s.cos),
+        )
+
+    p = config.path
+    return DesiredPath(series(p.x_of_t), series(p.y_of_x), series(p.z_of_x))
+
+
+class CompanionCore:
+    def __init__(
+        self, config: CompanionConfig, solve_clock: Callable[[], float] | None = None
+    ) -> None:
+        self.config = config
+        self.sysid = config.sysid
+        self.lockstep = config.lockstep
+        self.period_s = config.control_period_s
+        self._solve_clock = solve_clock
+        self.link = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
+        self.camera = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
+        self.own = OwnStateTracker()
+        self.controller = FormationController(controller_gains(config))
+        self.path = desired_path(config)
+        estimator = config.estimator
+        self._estimator_model = ConstantVelocityModel(estimator.accel_sigma_m_s2)
+        self._estimator_params = EstimatorParams(
+            nis_gate=estimator.gate_nis,
+            max_consecutive_rejections=estimator.reinit_after_rejections,
+            initial_velocity_std_m_s=estimator.initial_velocity_sigma_m_s,
+        )
+        self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+        self.engagement = Engagement(config.sysid, config.engage)
+        self.counters: Counter[str] = Counter()
+        self.outgoing: list[bytes] = []
+        self.last_solve_time_us = 0
+        self.setpoints_sent = 0
+        self._reference_seen_s: float | None = None
+        self._lost = False
+        self._answered_ms: int | None = None
+        self._pending: list[MavMessage] = []
+        """Lockstep: camera packets wait for the telemetry of their step, so that the
+        pose at their image time is interpolated, not extrapolated."""
+        self._telemetry_now_s: float | None = None
+        self._last_control_now_s: float | None = None
+        self._next_heartbeat_s = 0.0
+        """Runner's clock: heartbeats before telemetry, and all of them in real time."""
+        self._next_vehicle_heartbeat_s = 0.0
+        """Vehicle time: heartbeats once lockstep telemetry flows."""
+
+    # -- time ---------------------------------------------------------------------
+
+    def _vehicle_time_s(self, now_s: float) -> float | None:
+        latest = self.own.latest
+        if latest is None or self._telemetry_now_s is None:
+            return None
+        stamp_s = latest.time_boot_ms / 1000.0
+        return stamp_s if self.lockstep else stamp_s + (now_s - self._telemetry_now_s)
+
+    def next_timer_s(self) -> float | None:
+        """When ``handle_timer`` wants to run next (runner's clock)."""
+        if self.lockstep and self.own.latest is not None:
+            return None  # everything runs on telemetry
+        due = [self._next_heartbeat_s]
+        if not self.lockstep and self._last_control_now_s is not None:
+            due.append(self._last_control_now_s + self.period_s)
+        return min(due)
+
+    def handle_timer(self, now_s: float) -> None:
+        clocked = self.own.latest is None or not self.lockstep
+        if clocked and now_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
+            self.outgoing.append(self.link.encode(_heartbeat()))
+        if self.lockstep or self.own.latest is None:
+            return
+        last = self._last_control_now_s
+        if last is None or now_s - last >= self.period_s - 1e-6:
+            self._control_now(now_s)
+
+    # -- input --------------------------------------------------------------------
+
+    def receive_link(self, data: bytes, now_s: float) -> None:
+        decoded = self.link.decode(data)
+        if decoded.errors:
+            self.counters["link_datagrams_with_errors"] += 1
+        step_ms: int | None = None
+        for msg in decoded.messages:
+            if (
+                msg.get_srcSystem() != self.sysid
+                or msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID
+            ):
+                self.counters["link_foreign"] += 1
+                continue
+            msg_type = msg.get_type()
+            if msg_type == "LOCAL_POSITION_NED":
+                self.own.on_local_position(msg)
+                self._telemetry_now_s = now_s
+            elif msg_type == "ATTITUDE":
+                self.own.on_attitude(msg)
+                self._telemetry_now_s = now_s
+            elif msg_type == "HEARTBEAT":
+                self.engagement.on_heartbeat(msg)
+            elif msg_type == "COMMAND_ACK":
+                if msg.target_system in (0, self.sysid):
+                    self.engagement.on_ack(msg)
+            else:
+                self.counters[f"ignored_{msg_type.lower()}"] += 1
+            stamp = self.own.complete_stamp_ms()
+            if stamp is not None and stamp != self._answered_ms:
+                step_ms = stamp
+        if self.lockstep and step_ms is not None:
+            self._answered_ms = step_ms
+            self._control(step_ms, step_ms / 1000.0)
+        elif not self.lockstep and self._last_control_now_s is None and self.own.latest:
+            self._control_now(now_s)
+
+    def receive_camera(self, data: bytes, now_s: float) -> bool:
+        """Camera packets; True when a detection of the reference was used."""
+        decoded = self.camera.decode(data)
+        if decoded.errors:
+            self.counters["camera_datagrams_with_errors"] += 1
+        used = False
+        for msg in decoded.messages:
+            if msg.get_type() != "CAMERA_RELATIVE_BEARING" or msg.observer_sysid != self.sysid:
+                self.counters["camera_foreign"] += 1
+                continue
+            if msg.detected_sysid != self.config.reference_sysid or self.path is not None:
+                self.counters["camera_other_neighbours"] += 1
+                continue
+            if not msg.flags & mavlink.FORMATION_CAMERA_FLAGS_DETECTED:
+                self.counters["camera_not_detected"] += 1
+                continue
+            if self.lockstep:
+                self._pending.append(msg)
+            else:
+                used |= self._measure(msg)
+        if used and not self.lockstep and self.own.latest is not None:
+            last = self._last_control_now_s
+            if last is None or now_s - last >= 0.5 * self.period_s:
+                self._control_now(now_s)
+        return used
+
+    def _measure(self, msg: MavMessage) -> bool:
+        image_time_s = msg.time_usec / 1e6
+        pose = self.own.pose_at(image_time_s)
+        if pose is None:
+            self.counters["camera_before_telemetry"] += 1
+            return False
+        if self._lost:
+            self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+            self._lost = False
+        measurement = CameraMeasurement(
+            image_time_s,
+            float(msg.range_m),
+            float(msg.azimuth_rad),
+            float(msg.elevation_rad),
+            float(msg.range_std_m),
+            float(msg.angle_std_rad),
+        )
+        outcome = self.estimator.update(measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad)
+        self.counters[f"measurements_{outcome.value}"] += 1
+        if outcome in (UpdateOutcome.ACCEPTED, UpdateOutcome.INITIALISED):
+            self._reference_seen_s = image_time_s
+            return True
+        return False
+
+    # -- control ------------------------------------------------------------------
+
+    def _control_now(self, now_s: float) -> None:
+        vehicle_s = self._vehicle_time_s(now_s)
+        if vehicle_s is None:
+            return
+        self._last_control_now_s = now_s
+        self._control(time_boot_ms(vehicle_s), vehicle_s)
+
+    def _reference_state(self, time_s: float) -> int:
+        if self.path is not None:
+            return int(mavlink.FORMATION_STATE_LEADER)
+        if self._reference_seen_s is None:
+            return int(mavlink.FORMATION_STATE_NO_REFERENCE)
+        age = time_s - self._reference_seen_s
+        if age <= TRACKING_TIMEOUT_S:
+            return int(mavlink.FORMATION_STATE_TRACKING)
+        if age <= TRACKING_TIMEOUT_S + self.config.estimator.coast_time_s:
+            return int(mavlink.FORMATION_STATE_COASTING)
+        self._lost = True
+        return int(mavlink.FORMATION_STATE_LOST)
+
+    def _control(self, stamp_ms: int, time_s: float) -> None:
+        own = self.own.latest
+        assert own is not None
+        clock = self._solve_clock
+        started = clock() if clock else 0.0
+        for msg in self._pending:
+            self._measure(msg)
+        self._pending.clear()
+        state = self._reference_state(time_s)
+        estimate: NeighbourEstimate | None = None
+        output: ControlOutput | None = None
+        if self.path is not None:
+            output = step_leader(self.controller, self.path, time_s, *_own(own))
+            point = self.path.at(time_s)
+            ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
+        elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
+            estimator_time = self.estimator.time_s or time_s
+            estimate = self.estimator.predicted(max(time_s, estimator_time))
+            assert estimate is not None
+            ref_pos, ref_vel = estimate.pos_ned_m, estimate.vel_ned_m_s
+            output = self.controller.step(*_own(own), ref_pos, ref_vel, self.config.offset_ned_m)
+        else:
+            ref_pos = ref_vel = NAN3
+        if output is not None:
+            accel = output.accel_cmd_m_s2
+        else:
+            limits = self.config.limits
+            accel = level_flight_accel(
+                own.speed_m_s,
+                own.gamma_rad,
+                limits.cruise_speed_m_s,
+                limits.a_max_m_s2,
+                limits.v_min_m_s,
+            ).accel_cmd_m_s2
+        ned = velocity_frame_to_ned(*accel, own.chi_rad, own.gamma_rad)
+        setpoint = accel_setpoint_message(stamp_ms, self.sysid, AUTOPILOT_COMPONENT_ID, ned)
+        solve_us = round((clock() - started) * 1e6) if clock else 0
+        self.last_solve_time_us = solve_us
+        frames = [self.link.encode(setpoint)]
+        frames.append(
+            self.link.encode(
+                self._status(time_s, state, ref_pos, ref_vel, estimate, output, accel, solve_us)
+            )
+        )
+        frames.extend(self.link.encode(m) for m in self.engagement.due(time_s))
+        if self.lockstep and time_s >= self._next_vehicle_heartbeat_s:
+            self._next_vehicle_heartbeat_s = time_s + HEARTBEAT_PERIOD_S
+            frames.append(self.link.encode(_heartbeat()))
+        self.outgoing.append(b"".join(frames))
+        self.setpoints_sent += 1
+
+    def _status(
+        self,
+        time_s: float,
+        state: int,
+        ref_pos: tuple[float, float, float],
+        ref_vel: tuple[float, float, float],
+        estimate: NeighbourEstimate | None,
+        output: ControlOutput | None,
+        accel: tuple[float, float, float],
+        solve_us: int,
+    ) -> MavMessage:
+        o = output
+        return mavlink.MAVLink_formation_status_message(
+            round(time_s * 1e6),
+            self.config.reference_sysid or 0,
+            state,
+            list(ref_pos),
+            list(ref_vel),
+            estimate.pos_cov_trace_m2 if estimate else math.nan,
+            estimate.vel_cov_trace_m2_s2 if estimate else math.nan,
+            self.estimator.last_nis if self.path is None else math.nan,
+            list(o.u_ned_m_s) if o else list(NAN3),
+            o.v_d_m_s if o else math.nan,
+            o.chi_d_rad if o else math.nan,
+            o.gamma_d_rad if o else math.nan,
+            o.s_v_m_s if o else math.nan,
+            o.s_chi_rad if o else math.nan,
+            o.s_gamma_rad if o else math.nan,
+            list(accel),
+            min(solve_us, 0xFFFFFFFF),
+            self.estimator.counters.rejected,
+        )
+
+    # -- output -------------------------------------------------------------------
+
+    def take_outgoing(self) -> list[bytes]:
+        out, self.outgoing = self.outgoing, []
+        return out
+
+    def counters_dict(self) -> dict[str, object]:
+        e = self.estimator.counters
+        return {
+            "sysid": self.sysid,
+            "setpoints_sent": self.setpoints_sent,
+            "commands_sent": self.engagement.commands_sent,
+            "engaged": self.engagement.engaged,
+            "estimator": {
+                "accepted": e.accepted,
+                "rejected": e.rejected,
+                "out_of_sequence": e.out_of_sequence,
+                "invalid": e.invalid,
+                "reinitialisations": e.reinitialisations,
+            },
+            "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
+            "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
+            **dict(sorted(self.counters.items())),
+        }
+
+
+def _own(own: OwnState) -> tuple[tuple[float, float, float], float, float, float]:
+    return own.pos_ned_m, own.speed_m_s, own.chi_rad, own.gamma_rad
+
+
+def _heartbeat() -> MavMessage:
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+    )

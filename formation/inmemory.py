@@ -1,0 +1,64 @@
+"""A whole formation in one process, without sockets: the plant core and one companion
+core per UAV, wired datagram for datagram the way the UDP runners wire them.
+
+Lockstep only: every step the plant's camera datagrams go to their
+companions first, then its telemetry; each companion's answer goes back
+before the plant steps. The result is the same truth trace a networked
+lockstep run gives, so tests can fly whole scenarios deterministically and
+the benchmark can compare the networked run with this one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from companion.core import CompanionCore
+from formation.scenario import Scenario, companion_config, plant_config
+from sitl_plant.core import Channel, PlantCore
+
+
+@dataclass
+class InMemoryFormation:
+    plant: PlantCore
+    companions: dict[int, CompanionCore]
+    """By vehicle index; UAVs without a companion are absent."""
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: Scenario, solve_clock: Callable[[], float] | None = None
+    ) -> InMemoryFormation:
+        plant = PlantCore(plant_config(scenario))
+        companions = {
+            i: CompanionCore(companion_config(scenario, v.sysid, lockstep=True), solve_clock)
+            for i, v in enumerate(scenario.vehicles)
+            if v.companion
+        }
+        formation = cls(plant, companions)
+        for i, companion in companions.items():
+            companion.handle_timer(0.0)  # its first HEARTBEAT introduces it to the plant
+            formation._to_plant(i, companion)
+        plant.start()
+        return formation
+
+    def _to_plant(self, index: int, companion: CompanionCore) -> None:
+        for data in companion.take_outgoing():
+            self.plant.receive_link(index, data)
+
+    def step(self) -> None:
+        """Deliver the current step's datagrams, collect the answers, advance the plant."""
+        for datagram in self.plant.take_outgoing():
+            companion = self.companions.get(datagram.index)
+            if companion is None or datagram.channel is Channel.GCS:
+                continue
+            if datagram.channel is Channel.CAMERA:
+                companion.receive_camera(datagram.data, 0.0)
+            else:
+                companion.receive_link(datagram.data, 0.0)
+                self._to_plant(datagram.index, companion)
+        self.plant.step()
+
+    def run(self, steps: int | None = None) -> None:
+        total = self.plant.config.steps if steps is None else steps
+        for _ in range(total):
+            self.step()
