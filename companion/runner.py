@@ -18,7 +18,7 @@ import signal
 import socket
 import time
 from array import array
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import FrameType
 
@@ -28,6 +28,7 @@ from companion.config import CompanionConfig
 from companion.core import CompanionCore
 
 MAX_DATAGRAM = 65535
+STOP_CHECK_PERIOD_S = 1.0
 
 
 class CompanionStartError(Exception):
@@ -60,9 +61,16 @@ def _percentiles(samples: array[int]) -> dict[str, float | int | None]:
 
 
 class CompanionRunner:
-    def __init__(self, config: CompanionConfig, stats_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        config: CompanionConfig,
+        stats_path: Path | None = None,
+        stop_check: Callable[[float], bool] | None = None,
+    ) -> None:
         self.config = config
         self.stats_path = stats_path
+        self.stop_check = stop_check
+        """Asked at least once a second with the clock: True stops the companion."""
         self.core = CompanionCore(config, solve_clock=time.perf_counter)
         net = config.network
         try:
@@ -114,11 +122,15 @@ class CompanionRunner:
         perf_ns = time.perf_counter_ns
         while not signals:
             now = clock()
+            if self.stop_check is not None and self.stop_check(now):
+                return
             due = core.next_timer_s()
             if due is not None and due <= now:
                 core.handle_timer(now)
                 self._send(link, None)
                 continue
+            if self.stop_check is not None:
+                due = min(due, now + STOP_CHECK_PERIOD_S) if due is not None else now + 1.0
             timeout_ms = None if due is None else max(0.0, (due - now) * 1000.0)
             ready = {fd for fd, _ in poller.poll(timeout_ms)}
             camera_in_ns: int | None = None

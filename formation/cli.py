@@ -14,9 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from formation.config_loading import ConfigError
+from formation.parent_watch import ParentWatch
 from mavlink_dialect.config_base import Address
 
 EXIT_CONFIG = 2
+EXIT_INTERRUPTED = 130
 
 
 def parse_udpout(text: str) -> Address:
@@ -50,6 +52,12 @@ def _add_overrides(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, metavar="S", help="override duration_s")
 
 
+def _add_parent_pid(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--parent-pid", type=int, metavar="PID", help="stop when this parent process is gone"
+    )
+
+
 def cmd_plant(args: argparse.Namespace) -> int:
     from formation.scenario import load_scenario, plant_config
     from sitl_plant.runner import PlantRunner, PlantStartError
@@ -59,7 +67,11 @@ def cmd_plant(args: argparse.Namespace) -> int:
     config = plant_config(scenario, gcs)
     out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-plant"
     runner = PlantRunner(
-        config, out, lockstep=args.lockstep, progress=sys.stdout if args.progress else None
+        config,
+        out,
+        lockstep=args.lockstep,
+        progress=sys.stdout if args.progress else None,
+        stop_check=ParentWatch(args.parent_pid).orphaned,
     )
     try:
         return runner.run()
@@ -88,7 +100,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
     config = _network_overrides(config, args)
     stats = Path(args.stats) if args.stats else None
     try:
-        return CompanionRunner(config, stats).run()
+        return CompanionRunner(config, stats, ParentWatch(args.parent_pid).orphaned).run()
     except CompanionStartError as exc:
         print(f"formation companion: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -111,6 +123,65 @@ def _network_overrides(config: Any, args: argparse.Namespace) -> Any:
     return config.model_copy(update=updates)
 
 
+def cmd_run(args: argparse.Namespace) -> int:
+    from formation.run import run_formation
+
+    outcome = run_formation(
+        Path(args.scenario),
+        lockstep=args.lockstep,
+        out=Path(args.out) if args.out else None,
+        overrides=_overrides(args),
+        gcs=parse_udpout(args.gcs) if args.gcs else None,
+    )
+    print(outcome.message, file=sys.stderr if not outcome.completed else sys.stdout)
+    if outcome.completed:
+        return 0
+    return EXIT_INTERRUPTED if outcome.message.startswith("interrupted") else 1
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from companion.core import desired_path
+    from formation.scenario import companion_config, load_scenario
+    from formation.trajectory_bounds import check_trajectory_bounds
+
+    scenario = load_scenario(Path(args.scenario))
+    print(f"{args.scenario}: valid ({len(scenario.vehicles)} UAVs, {scenario.duration_s:g} s)")
+    leaders = [v for v in scenario.vehicles if v.role == "leader"]
+    if not leaders:
+        print("no leader: no desired path to check")
+        return 0
+    leader = leaders[0]
+    path = desired_path(companion_config(scenario, leader.sysid, lockstep=True))
+    assert path is not None
+    a_max = scenario.limits(scenario.index_of(leader.sysid)).a_max_m_s2
+    bounds = check_trajectory_bounds(path, scenario.duration_s, a_max)
+    print(format_bounds(bounds))
+    return 0 if bounds.flyable else 1
+
+
+def format_bounds(b: Any) -> str:
+    axes = ("a_x", "a_y", "a_z")
+    lines = [
+        f"trajectory bounds over {b.duration_s:g} s (Eqs. 19-31, derived from Eqs. 21-23):",
+        f"  lambda1 = sup|g'| = {b.lambda1:.4g}   lambda2 = sup|g''| = {b.lambda2:.4g}",
+        f"  mu1     = sup|h'| = {b.mu1:.4g}   mu2     = sup|h''| = {b.mu2:.4g}",
+        f"  sup|f'| = {b.sup_f_dot_m_s:.4g} m/s   sup|f''| = {b.sup_f_ddot_m_s2:.4g} m/s^2",
+        "  axis   limit   sufficient bound   exact max along the path",
+    ]
+    for i, name in enumerate(axes):
+        lines.append(
+            f"  {name}   {b.a_max_m_s2[i]:6.3g}   {b.sufficient_bound_m_s2[i]:16.4g}"
+            f"   {b.max_required_m_s2[i]:10.4g} (t = {b.time_of_max_required_s[i]:.2f} s)"
+        )
+    verdict = "can" if b.flyable else "CANNOT"
+    sufficient = "holds" if b.sufficient_condition_holds else "does not hold"
+    lines.append(
+        f"the path {verdict} be flown within the input limits "
+        f"(the sufficient condition {sufficient})"
+    )
+    return "\n".join(lines)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation",
@@ -125,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--gcs", metavar="udpout:HOST:PORT", help="ground-station link")
     plant.add_argument("--progress", action="store_true", help="print progress lines")
     _add_overrides(plant)
+    _add_parent_pid(plant)
     plant.set_defaults(func=cmd_plant)
 
     companion = sub.add_parser("companion", help="run the flight code of one UAV")
@@ -144,7 +216,24 @@ def build_parser() -> argparse.ArgumentParser:
     companion.add_argument(
         "--stats", metavar="FILE", help="write counters and latencies here at exit"
     )
+    _add_parent_pid(companion)
     companion.set_defaults(func=cmd_companion, lockstep_flag=None)
+
+    run = sub.add_parser("run", help="fly a scenario: the plant and one companion per UAV")
+    run.add_argument("scenario", metavar="SCENARIO")
+    _add_clock(run)
+    run.add_argument("--out", metavar="DIR", help="run directory (default runs/NAME-UTCTIME)")
+    run.add_argument(
+        "--gcs",
+        metavar="udpout:HOST:PORT",
+        help="ground-station link (real time: udpout:127.0.0.1:14550 by default)",
+    )
+    _add_overrides(run)
+    run.set_defaults(func=cmd_run)
+
+    check = sub.add_parser("check", help="validate a scenario and check its path's input bounds")
+    check.add_argument("scenario", metavar="SCENARIO")
+    check.set_defaults(func=cmd_check)
     return parser
 
 

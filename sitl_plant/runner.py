@@ -101,12 +101,15 @@ class PlantRunner:
         *,
         progress: TextIO | None = None,
         monotonic: Callable[[], float] = time.monotonic,
+        stop_check: Callable[[float], bool] | None = None,
     ) -> None:
         self.config = config
         self.out_dir = out_dir
         self.lockstep = lockstep
         self.progress = progress
         self.monotonic = monotonic
+        self.stop_check = stop_check
+        """Asked about once per step with the wall time: True stops the run (e.g. orphaned)."""
         self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6))
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
         self.camera_to = [_resolve(v.camera_to) for v in config.vehicles]
@@ -137,6 +140,11 @@ class PlantRunner:
             wake_w.close()
 
     # -- loop ---------------------------------------------------------------------
+
+    def _stopping(self, signals: list[int]) -> bool:
+        if self.stop_check is not None and self.stop_check(self.monotonic()):
+            signals.append(signal.SIGTERM)
+        return bool(signals)
 
     def _loop(
         self, sockets: _Sockets, wake: socket.socket, records: RunRecords, signals: list[int]
@@ -172,7 +180,7 @@ class PlantRunner:
         total = self.config.steps
         gate = LockstepGate(self.config.lockstep.step_timeout_s)
         self.pacer = RealTimePacer(self.config.dt_s, self.wall_start_s)
-        while core.step_index < total and not signals:
+        while core.step_index < total and not self._stopping(signals):
             if self.lockstep:
                 gate.begin_step(self.monotonic())
                 while (wait := gate.wait_s(core.lockstep_pending(), self.monotonic())) is not None:
@@ -205,7 +213,7 @@ class PlantRunner:
     def _wait_for_companions(self, pump: Callable[[float], None], signals: list[int]) -> None:
         expected = [i for i, v in enumerate(self.config.vehicles) if v.expects_companion]
         deadline = self.monotonic() + self.config.lockstep.startup_timeout_s
-        while not signals:
+        while not self._stopping(signals):
             missing = [i for i in expected if not self.core.peer_heard[i]]
             if not missing:
                 return

@@ -1,0 +1,75 @@
+"""Child processes of a run: the plant and one companion per UAV.
+
+Every child gets its own session (a Ctrl-C at the terminal reaches only the
+orchestrator, which stops the children in order: plant first, so that its
+records are complete, then the companions) and ``--parent-pid``, so that a
+child whose orchestrator died stops by itself instead of running on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import IO
+
+FORMATION = [sys.executable, "-m", "formation.cli"]
+
+
+class Child:
+    """One child process with its stderr kept in the run directory."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path, capture_stdout: bool) -> None:
+        self.name = name
+        self.stderr_path = log_dir / f"{name}.log"
+        self._stderr: IO[str] = open(self.stderr_path, "w")  # noqa: SIM115
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.popen = subprocess.Popen(
+            [*args, "--parent-pid", str(os.getpid())],
+            stdout=subprocess.PIPE if capture_stdout else subprocess.DEVNULL,
+            stderr=self._stderr,
+            env=env,
+            start_new_session=True,
+            text=True,
+        )
+
+    @property
+    def stdout(self) -> IO[str]:
+        assert self.popen.stdout is not None
+        return self.popen.stdout
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def terminate(self) -> None:
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.popen.send_signal(signal.SIGTERM)
+
+    def wait(self, timeout_s: float) -> int:
+        """Wait for the exit; past ``timeout_s`` the child is killed."""
+        try:
+            return self.popen.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            return self.popen.wait()
+
+    def log_tail(self, lines: int = 5) -> str:
+        self._stderr.flush()
+        text = self.stderr_path.read_text(errors="replace").strip().splitlines()
+        return "\n".join(text[-lines:])
+
+    def close(self) -> None:
+        if self.popen.stdout is not None:
+            self.popen.stdout.close()
+        self._stderr.close()
+
+
+def stop_all(children: list[Child], timeout_s: float = 10.0) -> None:
+    """SIGTERM, in order, each child still running; kill what does not stop in time."""
+    for child in children:
+        child.terminate()
+        child.wait(timeout_s)

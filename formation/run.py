@@ -1,0 +1,244 @@
+"""``formation run``: fly a scenario with the plant and one companion process per UAV.
+
+The orchestrator validates the scenario, writes the exact scenario it runs
+into the run directory (``scenario.yaml``, overrides applied), starts the
+plant, then the companions, shows the plant's progress, and stops
+everything -- at the end of the scenario, when a child fails, or on Ctrl-C
+-- plant first so that its records are complete. Then it computes
+``metrics.json`` and the plots from what was recorded, and prints the
+summary.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import select
+import signal
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any, TextIO
+
+import yaml
+
+from formation.config_loading import load_mapping, validate
+from formation.processes import FORMATION, Child, stop_all
+from formation.scenario import Scenario
+from mavlink_dialect import ports
+from mavlink_dialect.config_base import Address
+
+STARTUP_GRACE_S = 60.0
+"""Wall time a run may take beyond its simulated duration before it is stopped (lockstep)."""
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    run_dir: Path
+    completed: bool
+    """The plant flew the whole duration (not interrupted, no child failed)."""
+    metrics: dict[str, Any] | None
+    message: str
+
+
+def default_run_dir(name: str, now: dt.datetime | None = None) -> Path:
+    stamp = (now or dt.datetime.now(dt.UTC)).strftime("%Y%m%dT%H%M%SZ")
+    return Path("runs") / f"{name}-{stamp}"
+
+
+def prepare(
+    scenario_path: Path, overrides: dict[str, Any], out: Path | None
+) -> tuple[Scenario, Path, Path]:
+    """Validate, pick the run directory, and write the scenario that will run into it."""
+    data = load_mapping(scenario_path)
+    data.update(overrides)
+    scenario = validate(Scenario, data, str(scenario_path))
+    run_dir = out or default_run_dir(scenario.name)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolved = run_dir / "scenario.yaml"
+    resolved.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
+    return scenario, run_dir, resolved
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+@contextlib.contextmanager
+def _interrupts() -> Iterator[list[int]]:
+    received: list[int] = []
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        received.append(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield received
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+class Progress:
+    """The plant's ``progress`` lines, shown on one terminal line (or every few seconds)."""
+
+    def __init__(self, stream: TextIO, duration_s: float) -> None:
+        self.stream = stream
+        self.duration_s = duration_s
+        self.tty = stream.isatty()
+        self._last_print = 0.0
+
+    def update(self, line: str) -> None:
+        fields = dict(part.split("=", 1) for part in line.split()[1:] if "=" in part)
+        text = f"  t = {float(fields.get('t', 0)):7.2f} / {self.duration_s:g} s   "
+        text += f"real-time factor {float(fields.get('rtf', 0)):6.1f}"
+        now = time.monotonic()
+        if self.tty:
+            self.stream.write("\r" + text)
+            self.stream.flush()
+        elif now - self._last_print >= 5.0:
+            self._last_print = now
+            print(text, file=self.stream, flush=True)
+
+    def done(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def run_formation(
+    scenario_path: Path,
+    *,
+    lockstep: bool,
+    out: Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    gcs: Address | None = None,
+    terminal: TextIO = sys.stdout,
+) -> RunOutcome:
+    scenario, run_dir, resolved = prepare(scenario_path, overrides or {}, out)
+    if gcs is None and not lockstep:
+        gcs = Address(host=ports.DEFAULT_HOST, port=ports.GCS_PORT)
+    clock = ["--lockstep" if lockstep else "--realtime"]
+    plant_args = [*FORMATION, "plant", "--scenario", str(resolved), "--out", str(run_dir)]
+    plant_args += [*clock, "--progress"]
+    if gcs is not None:
+        plant_args += ["--gcs", f"udpout:{gcs.host}:{gcs.port}"]
+    print(
+        f"{scenario.name}: {len(scenario.vehicles)} UAVs, {scenario.duration_s:g} s, "
+        f"{'lockstep' if lockstep else 'real time'} -> {run_dir}",
+        file=terminal,
+        flush=True,
+    )
+    if gcs is not None:
+        print(f"  ground station link: udpout:{gcs.host}:{gcs.port}", file=terminal)
+    started = time.monotonic()
+    plant = Child("plant", plant_args, run_dir, capture_stdout=True)
+    companions = [
+        Child(
+            f"companion-{v.sysid}",
+            [
+                *FORMATION,
+                "companion",
+                "--scenario",
+                str(resolved),
+                "--uav",
+                str(v.sysid),
+                *clock,
+                "--stats",
+                str(run_dir / f"companion-{v.sysid}.json"),
+            ],
+            run_dir,
+            capture_stdout=False,
+        )
+        for v in scenario.vehicles
+        if v.companion
+    ]
+    progress = Progress(terminal, scenario.duration_s)
+    failure = ""
+    interrupted = False
+    limit_s = scenario.duration_s + STARTUP_GRACE_S if lockstep else scenario.duration_s * 3 + 60
+    with _interrupts() as signals:
+        try:
+            while plant.poll() is None:
+                if signals:
+                    interrupted = True
+                    break
+                ready, _, _ = select.select([plant.stdout], [], [], 0.2)
+                if ready:
+                    line = plant.stdout.readline()
+                    if line.startswith("progress"):
+                        progress.update(line)
+                dead = [c for c in companions if c.poll() is not None]
+                if dead:
+                    failure = f"{dead[0].name} exited with {dead[0].poll()}: {dead[0].log_tail()}"
+                    break
+                if time.monotonic() - started > limit_s:
+                    failure = f"the run took longer than {limit_s:g} s of wall time"
+                    break
+        finally:
+            stop_all([plant, *companions])
+            progress.done()
+            for child in (plant, *companions):
+                child.close()
+    plant_code = plant.popen.returncode
+    if plant_code not in (0, None) and not failure and not interrupted:
+        failure = f"the plant exited with {plant_code}: {plant.log_tail()}"
+    completed = not failure and not interrupted
+    metrics = _results(scenario, run_dir, lockstep, terminal)
+    if interrupted:
+        message = "interrupted: results cover what was flown"
+    elif failure:
+        message = f"failed: {failure}"
+    else:
+        message = "completed"
+    return RunOutcome(run_dir, completed, metrics, message)
+
+
+def _results(
+    scenario: Scenario, run_dir: Path, lockstep: bool, terminal: TextIO
+) -> dict[str, Any] | None:
+    """metrics.json and the plots from the run directory, and the summary on the terminal."""
+    from formation.metrics import compute_metrics, format_summary, read_statuses, read_truth
+    from formation.plots import make_all_plots
+
+    truth_path = run_dir / "truth.csv"
+    if not truth_path.exists():
+        return None
+    truth = read_truth(truth_path)
+    statuses = read_statuses(run_dir / "telemetry.tlog")
+    counters = _json(run_dir / "counters.json")
+    companion_stats = {
+        v.sysid: _json(run_dir / f"companion-{v.sysid}.json") for v in scenario.vehicles
+    }
+    runner = (counters or {}).get("runner", {})
+    metrics = compute_metrics(
+        scenario,
+        truth,
+        statuses,
+        counters or {},
+        {k: v for k, v in companion_stats.items() if v is not None},
+        mode="lockstep" if lockstep else "realtime",
+        wall_s=float(runner.get("wall_s") or 0.0),
+    )
+    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    plots = make_all_plots(run_dir, scenario, truth, statuses)
+    print(format_summary(metrics), file=terminal)
+    print(f"\nrun directory: {run_dir}", file=terminal)
+    print("plots: " + ", ".join(p.name for p in plots), file=terminal)
+    return metrics
+
+
+def _json(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None

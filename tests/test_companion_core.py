@@ -1,0 +1,245 @@
+"""The companion core in memory, against a scripted autopilot and camera."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from companion.config import CompanionConfig
+from companion.core import CompanionCore
+from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.modes import MainMode, base_mode, custom_mode
+from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY, ned_to_velocity_frame
+from mavlink_dialect.telemetry import attitude_message, local_position_ned_message
+
+DT = 0.01
+
+
+def follower(**changes: Any) -> CompanionConfig:
+    data: dict[str, Any] = {
+        "sysid": 2,
+        "role": "follower",
+        "reference_sysid": 1,
+        "offset_ned_m": (-2.0, 2.0, 0.0),
+        "lockstep": True,
+    }
+    data.update(changes)
+    return CompanionConfig.model_validate(data)
+
+
+LEADER_PATH = {
+    "x_of_t": {"poly": (0.0, 1.0)},
+    "y_of_x": {"poly": (0.0,)},
+    "z_of_x": {"poly": (-10.0,)},
+}
+
+
+class Autopilot:
+    """Scripted vehicle: straight and level north at 2 m/s, and a camera seeing UAV 1."""
+
+    def __init__(self, core: CompanionCore) -> None:
+        self.core = core
+        self.link = MavCodec(core.sysid, 1)
+        self.camera = MavCodec(core.sysid, 100)
+        self.sent: list[Any] = []
+        self.mode = MainMode.OFFBOARD
+        self.armed = True
+
+    def pos(self, t: float) -> tuple[float, float, float]:
+        return (2.0 * t, 0.0, -10.0)
+
+    def telemetry(self, t: float, now: float | None = None, heartbeat: bool = False) -> None:
+        ms = round(t * 1000)
+        msgs = []
+        if heartbeat:
+            msgs.append(
+                mavlink.MAVLink_heartbeat_message(
+                    1, 0, base_mode(self.armed, self.mode), custom_mode(self.mode), 4, 3
+                )
+            )
+        msgs += [
+            local_position_ned_message(ms, self.pos(t), 2.0, 0.0, 0.0),
+            attitude_message(ms, 0.0, 0.0, 0.0, 0.0),
+        ]
+        self.core.receive_link(
+            b"".join(self.link.encode(m) for m in msgs), t if now is None else now
+        )
+        self.collect()
+
+    def frame(
+        self, t: float, latency: float = 0.004, detected: int = 1, now: float | None = None
+    ) -> bool:
+        """A camera frame of the reference 3 m ahead and 1 m to the right."""
+        image = max(0.0, t - latency)  # as the plant: the world was still before t = 0
+        rel = (3.0, 1.0, 0.0)
+        r = math.sqrt(sum(c * c for c in rel))
+        msg = mavlink.MAVLink_camera_relative_bearing_message(
+            round(image * 1e6),
+            0,
+            self.core.sysid,
+            detected,
+            r,
+            math.atan2(1, 3),
+            0.0,
+            0.05,
+            0.005,
+            1,
+        )
+        used = self.core.receive_camera(self.camera.encode(msg), t if now is None else now)
+        self.collect()
+        return used
+
+    def collect(self) -> list[Any]:
+        out = []
+        for data in self.core.take_outgoing():
+            out += MavCodec(250, 1).decode(data).messages
+        self.sent += out
+        return out
+
+    def of_type(self, msg_type: str) -> list[Any]:
+        return [m for m in self.sent if m.get_type() == msg_type]
+
+
+def test_lockstep_answers_each_step_with_one_setpoint_stamped_with_its_time() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    for k in range(20):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT, heartbeat=k == 0)
+    setpoints = ap.of_type("SET_POSITION_TARGET_LOCAL_NED")
+    assert [m.time_boot_ms for m in setpoints] == [k * 10 for k in range(20)]
+    assert all(m.type_mask == TYPE_MASK_ACCEL_ONLY and m.coordinate_frame == 1 for m in setpoints)
+    assert all((m.target_system, m.target_component) == (2, 1) for m in setpoints)
+    statuses = ap.of_type("FORMATION_STATUS")
+    assert [m.time_usec for m in statuses] == [k * 10_000 for k in range(20)]
+    assert {m.state for m in statuses} == {mavlink.FORMATION_STATE_TRACKING}
+    assert all(m.get_srcComponent() == 191 for m in ap.sent)
+
+
+def test_a_repeated_telemetry_step_is_not_answered_twice() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    ap.telemetry(0.0)
+    ap.telemetry(0.0)
+    assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 1
+
+
+def test_the_estimate_is_the_reference_seen_from_the_pose_at_the_image_time() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    for k in range(50):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    status = ap.of_type("FORMATION_STATUS")[-1]
+    # The camera always reports (3, 1, 0) from where the UAV was 4 ms earlier.
+    image = 49 * DT - 0.004
+    expected = (2.0 * image + 3.0, 1.0, -10.0)
+    assert status.ref_pos_ned_m[1:] == pytest.approx(expected[1:], abs=0.05)
+    assert status.ref_pos_ned_m[0] == pytest.approx(expected[0] + 2.0 * 0.004, abs=0.05)
+    assert status.ref_vel_ned_m_s == pytest.approx((2.0, 0.0, 0.0), abs=0.3)
+
+
+def test_without_a_reference_it_flies_level_at_cruise_speed() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    ap.telemetry(0.0)
+    (status,) = ap.of_type("FORMATION_STATUS")
+    assert status.state == mavlink.FORMATION_STATE_NO_REFERENCE
+    (setpoint,) = ap.of_type("SET_POSITION_TARGET_LOCAL_NED")
+    a_x, a_y, a_z = ned_to_velocity_frame(setpoint.afx, setpoint.afy, setpoint.afz, 0.0, 0.0)
+    assert a_x == pytest.approx(1.5 - 2.0)  # towards the cruise speed
+    assert (a_y, a_z) == pytest.approx((0.0, 0.0))
+    assert all(math.isnan(v) for v in status.ref_pos_ned_m)
+
+
+def test_when_the_reference_disappears_it_coasts_then_flies_level() -> None:
+    ap = Autopilot(CompanionCore(follower(estimator={"coast_time_s": 0.5})))
+    for k in range(30):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    states = []
+    for k in range(30, 130):
+        ap.telemetry(k * DT)
+        states.append(ap.of_type("FORMATION_STATUS")[-1].state)
+    last_seen = 29 * DT - 0.004
+    coasting_from = next(i for i, s in enumerate(states) if s == mavlink.FORMATION_STATE_COASTING)
+    lost_from = next(i for i, s in enumerate(states) if s == mavlink.FORMATION_STATE_LOST)
+    assert (30 + coasting_from) * DT - last_seen == pytest.approx(0.1, abs=DT + 1e-9)
+    assert (30 + lost_from) * DT - last_seen == pytest.approx(0.6, abs=DT + 1e-9)
+    assert set(states[lost_from:]) == {mavlink.FORMATION_STATE_LOST}
+    ap.frame(130 * DT)
+    ap.telemetry(130 * DT)
+    assert ap.of_type("FORMATION_STATUS")[-1].state == mavlink.FORMATION_STATE_TRACKING
+
+
+def test_other_neighbours_foreign_packets_and_garbage_are_counted_and_dropped() -> None:
+    core = CompanionCore(follower())
+    ap = Autopilot(core)
+    ap.telemetry(0.0)
+    assert not ap.frame(0.01, detected=3)
+    other_observer = MavCodec(5, 100).encode(
+        mavlink.MAVLink_camera_relative_bearing_message(0, 0, 5, 1, 3.0, 0.0, 0.0, 0.05, 0.005, 1)
+    )
+    assert not core.receive_camera(other_observer, 0.01)
+    core.receive_camera(b"\xfd\x05garbage", 0.01)
+    core.receive_link(b"\x00" * 40, 0.01)
+    counters = core.counters_dict()
+    assert counters["camera_other_neighbours"] == 1
+    assert counters["camera_foreign"] == 1
+    assert counters["camera_datagrams_with_errors"] == 1
+    assert counters["link_datagrams_with_errors"] == 1
+
+
+def test_it_asks_for_offboard_then_arming_until_acknowledged() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    ap.mode, ap.armed = MainMode.POSCTL, False
+    for k in range(250):
+        ap.telemetry(k * DT, heartbeat=k % 100 == 0)
+    commands = ap.of_type("COMMAND_LONG")
+    assert [c.command for c in commands] == [mavlink.MAV_CMD_DO_SET_MODE] * 3  # at 0, 1, 2 s
+    assert [c.confirmation for c in commands] == [0, 1, 2]
+    assert (commands[0].param1, commands[0].param2) == (1, MainMode.OFFBOARD)
+    setpoint_first = ap.sent.index(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")[0])
+    assert setpoint_first < ap.sent.index(commands[0])  # the stream exists before the request
+    ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, 0, 0, 0, 2, 191)
+    ap.core.receive_link(ap.link.encode(ack), 2.5)
+    ap.telemetry(2.5)
+    assert ap.of_type("COMMAND_LONG")[-1].command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+
+
+def test_a_vehicle_already_engaged_gets_no_commands() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    for k in range(200):
+        ap.telemetry(k * DT, heartbeat=k == 0)
+    assert ap.of_type("COMMAND_LONG") == []
+
+
+def test_leader_mode_tracks_the_path() -> None:
+    ap = Autopilot(CompanionCore(follower(role="leader", reference_sysid=None, path=LEADER_PATH)))
+    ap.telemetry(0.5)
+    (status,) = ap.of_type("FORMATION_STATUS")
+    assert status.state == mavlink.FORMATION_STATE_LEADER
+    assert status.reference_sysid == 0
+    assert status.ref_pos_ned_m == pytest.approx((0.5, 0.0, -10.0))
+    assert status.ref_vel_ned_m_s == pytest.approx((1.0, 0.0, 0.0))
+
+
+def test_real_time_sends_at_once_on_a_camera_frame_and_streams_at_the_control_rate() -> None:
+    core = CompanionCore(follower(lockstep=False))
+    ap = Autopilot(core)
+    ap.telemetry(0.0, now=100.0)
+    assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 1  # first telemetry
+    assert ap.frame(0.01, now=100.006)  # half a period after: a setpoint at once
+    assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 2
+    assert ap.frame(0.012, now=100.008)  # too soon after the last one: estimator only
+    assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 2
+    now = 100.008
+    while now < 100.1:  # no more frames: the timer keeps the stream at the control rate
+        due = core.next_timer_s()
+        assert due is not None
+        now = due
+        core.handle_timer(now)
+        ap.collect()
+    count = len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED"))
+    assert count == pytest.approx(2 + (100.1 - 100.006) / DT, abs=1.5)
+    stamps = [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")]
+    assert stamps == sorted(stamps)  # vehicle time advances with the runner's clock
