@@ -95,7 +95,7 @@ class PlantCore:
         self.dt_s = config.dt_s
         self.boot_unix_us = boot_unix_us
         """Wall-clock time of simulation time 0 (only SYSTEM_TIME reports it)."""
-        self.vehicles = [Vehicle(i, v, config) for i, v in enumerate(config.vehicles)]
+        self.vehicles = [Vehicle(i, v, config, boot_unix_us) for i, v in enumerate(config.vehicles)]
         n = len(self.vehicles)
         self.state = np.array([v.initial.state for v in config.vehicles], dtype=np.float64)
         self.v_min_m_s = np.array([v.v_min_m_s for v in config.vehicles], dtype=np.float64)
@@ -255,6 +255,10 @@ class PlantCore:
             if targets is not None and vehicle.addressed(*targets):
                 self._handle_for_autopilot(vehicle, msg, Link.GCS)
                 self._drain_outbox(vehicle)
+            elif targets is None and vehicle.service(
+                msg, Link.GCS, self._kinematics[vehicle.index]
+            ):
+                self._drain_outbox(vehicle)  # an untargeted request (TIMESYNC) is for everyone
             if targets is None or (
                 targets[0] in (0, vehicle.sysid) and targets[1] in (0, COMPANION_COMPONENT_ID)
             ):
@@ -266,7 +270,7 @@ class PlantCore:
             vehicle.command(msg, link, self._kinematics[vehicle.index])
         elif msg_type == "SET_POSITION_TARGET_LOCAL_NED":
             vehicle.take_setpoint(msg, self.time_s)
-        else:
+        elif not vehicle.service(msg, link, self._kinematics[vehicle.index]):
             self.counters[f"ignored_{msg_type.lower()}"] += 1
 
     def _forward_to_gcs(self, msg: MavMessage) -> None:

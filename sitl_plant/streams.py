@@ -54,6 +54,10 @@ class StreamSchedule:
         interval = self._intervals.get(name) if name else None
         return None if interval is None else round(interval * self._dt_s * 1e6)
 
+    def set_rate_hz(self, name: str, rate_hz: float) -> None:
+        """A stream's rate as a parameter sets it: 0 switches it off."""
+        self._intervals[name] = _interval_steps(rate_hz, self._dt_s)
+
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """Apply SET_MESSAGE_INTERVAL; False when ``msg_id`` is not a stream here."""
         name = STREAM_NAMES.get(msg_id)

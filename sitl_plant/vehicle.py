@@ -35,11 +35,12 @@ from mavlink_dialect.setpoint import (
     decode_accel_setpoint,
     ned_to_velocity_frame,
 )
-from sitl_plant import flight_modes, telemetry_messages
+from sitl_plant import flight_modes, services, telemetry_messages
 from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.dynamics import clip_accel
 from sitl_plant.flight_modes import Conditions, Event, FlightState
 from sitl_plant.links import Link
+from sitl_plant.parameters import STREAM_PARAM, VehicleParameters
 from sitl_plant.streams import STREAM_NAMES, StreamSchedule
 from sitl_plant.telemetry_messages import Kinematics
 
@@ -79,8 +80,11 @@ class VehicleCounters:
 class Vehicle:
     """Autopilot of the UAV with 0-based ``index``."""
 
-    def __init__(self, index: int, config: VehicleConfig, plant: PlantConfig) -> None:
+    def __init__(
+        self, index: int, config: VehicleConfig, plant: PlantConfig, boot_unix_us: int = 0
+    ) -> None:
         self.index = index
+        self.boot_unix_us = boot_unix_us
         self.config = config
         self.sysid = config.sysid
         self.home = plant.home
@@ -98,6 +102,7 @@ class Vehicle:
             Link.COMPANION: StreamSchedule(plant.telemetry.companion, plant.dt_s),
             Link.GCS: StreamSchedule(plant.telemetry.gcs, plant.dt_s),
         }
+        self.params = VehicleParameters(config, plant.telemetry.gcs, self._param_changed)
         self.outbox: list[tuple[Link | None, MavMessage]] = []
 
     # -- addressing -------------------------------------------------------
@@ -117,7 +122,7 @@ class Vehicle:
     def setpoint_fresh(self, now_s: float) -> bool:
         return (
             self.setpoint_time_s is not None
-            and now_s - self.setpoint_time_s <= self.config.setpoint_timeout_s
+            and now_s - self.setpoint_time_s <= self.params.setpoint_timeout_s
         )
 
     def take_setpoint(self, msg: MavMessage, now_s: float) -> bool:
@@ -141,7 +146,7 @@ class Vehicle:
         if self.flight.mode == MainMode.OFFBOARD and self.setpoint is not None:
             ned = self.setpoint.to_ned(k.chi_rad, k.gamma_rad)
             wanted = ned_to_velocity_frame(*ned, k.chi_rad, k.gamma_rad)
-            accel, clipped = clip_accel(wanted, self.config.a_max_m_s2)
+            accel, clipped = clip_accel(wanted, self.params.a_max_m_s2)
             self.counters.setpoints_clipped += clipped
             return accel
         return self._hold_level(k)
@@ -149,11 +154,11 @@ class Vehicle:
     def _hold_level(self, k: Kinematics) -> Accel:
         guard = max(k.speed_m_s, self.config.v_min_m_s)
         wanted = (
-            HOLD_SPEED_GAIN_1_S * (self.config.cruise_speed_m_s - k.speed_m_s),
+            HOLD_SPEED_GAIN_1_S * (self.params.cruise_speed_m_s - k.speed_m_s),
             HOLD_GAMMA_GAIN_1_S * guard * k.gamma_rad,
             0.0,
         )
-        return clip_accel(wanted, self.config.a_max_m_s2)[0]
+        return clip_accel(wanted, self.params.a_max_m_s2)[0]
 
     # -- time -----------------------------------------------------------------
 
@@ -162,7 +167,7 @@ class Vehicle:
         if self.flight.mode != MainMode.OFFBOARD:
             return
         last = max(self.setpoint_time_s or 0.0, self.offboard_since_s or 0.0)
-        if k.time_s - last > self.config.setpoint_timeout_s:
+        if k.time_s - last > self.params.setpoint_timeout_s:
             self.failsafe = True
             self.counters.failsafes += 1
             self._event(Event.SETPOINT_LOST, k, severity=mavlink.MAV_SEVERITY_CRITICAL)
@@ -180,44 +185,78 @@ class Vehicle:
             self.outbox.append((None, telemetry_messages.statustext(severity, text)))
         return result
 
+    # -- services ---------------------------------------------------------------
+
+    def service(self, msg: MavMessage, link: Link, k: Kinematics) -> bool:
+        """Parameters, missions, PING, TIMESYNC; False if ``msg`` is none of them."""
+
+        def reply(m: MavMessage) -> None:
+            self.outbox.append((link, m))
+
+        return services.handle(msg, self.params, k, reply, reply)
+
+    def _param_changed(self, name: str, value: float) -> None:
+        for stream, param in STREAM_PARAM.items():
+            if param == name:
+                self.streams[Link.GCS].set_rate_hz(stream, value)
+
     # -- commands ---------------------------------------------------------------
 
     def command(self, msg: MavMessage, link: Link, k: Kinematics) -> None:
         """Handle a COMMAND_LONG or COMMAND_INT addressed to this vehicle; always ACK."""
         cmd = int(msg.command)
         params = (msg.param1, msg.param2, msg.param3, msg.param4)
-        result = self._command_result(cmd, params, link, k)
+        result, follow_up = self._command_result(cmd, params, link, k)
         self.counters.commands[f"{cmd}:{result}"] += 1
         ack = telemetry_messages.command_ack(
             cmd, result, msg.get_srcSystem(), msg.get_srcComponent()
         )
         self.outbox.append((link, ack))
+        if follow_up is not None:
+            self.outbox.append((link, follow_up))
 
     def _command_result(
         self, cmd: int, params: tuple[float, float, float, float], link: Link, k: Kinematics
-    ) -> int:
+    ) -> tuple[int, MavMessage | None]:
+        """The command's MAV_RESULT and the message it asks for, if any."""
         p1, p2, p3, _ = params
+        accepted, unsupported = (
+            int(mavlink.MAV_RESULT_ACCEPTED),
+            int(mavlink.MAV_RESULT_UNSUPPORTED),
+        )
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p1 == 1:
-                return self._event(Event.ARM, k)
+                return self._event(Event.ARM, k), None
             if p1 == 0:
                 forced = round(p2) == FORCE_DISARM_MAGIC
-                return self._event(Event.FORCE_DISARM if forced else Event.DISARM, k)
-            return int(mavlink.MAV_RESULT_DENIED)
+                return self._event(Event.FORCE_DISARM if forced else Event.DISARM, k), None
+            return int(mavlink.MAV_RESULT_DENIED), None
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
             event = flight_modes.event_for_mode(round(p2))
             custom = int(p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if event is None or not custom or not math.isclose(p3, 0.0):
-                return int(mavlink.MAV_RESULT_UNSUPPORTED)
-            return self._event(event, k)
+                return unsupported, None
+            return self._event(event, k), None
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             fixed = link is Link.COMPANION and STREAM_NAMES.get(round(p1)) in (
                 EVERY_STEP_ON_COMPANION_LINK
             )
             if not fixed and self.streams[link].set_interval(round(p1), p2):
-                return int(mavlink.MAV_RESULT_ACCEPTED)
-            return int(mavlink.MAV_RESULT_DENIED)
-        return int(mavlink.MAV_RESULT_UNSUPPORTED)
+                return accepted, None
+            return int(mavlink.MAV_RESULT_DENIED), None
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            message = self.requested_message(round(p1), k)
+            return (accepted, message) if message is not None else (unsupported, None)
+        if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return accepted, services.autopilot_version(self.sysid)
+        return unsupported, None
+
+    def requested_message(self, msg_id: int, k: Kinematics) -> MavMessage | None:
+        """A message REQUEST_MESSAGE may ask for: AUTOPILOT_VERSION, or any stream."""
+        if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return services.autopilot_version(self.sysid)
+        name = STREAM_NAMES.get(msg_id)
+        return self.stream_message(name, k, self.boot_unix_us) if name else None
 
     # -- telemetry --------------------------------------------------------------
 

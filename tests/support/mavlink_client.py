@@ -36,13 +36,20 @@ def connect(url: str, source_system: int = 255, source_component: int = 190) -> 
     )
 
 
+def _field(msg: Any, name: str) -> Any:
+    """A field, or the value of a getter such as ``get_srcSystem``."""
+    value = getattr(msg, name, None)
+    return value() if callable(value) else value
+
+
 def wait_for(conn: Any, msg_type: str | list[str], timeout_s: float = 10.0, **match: Any) -> Any:
-    """The next message of ``msg_type`` whose fields equal ``match``; fails at the deadline."""
+    """The next message of ``msg_type`` whose fields (or getters: ``get_srcSystem=2``)
+    equal ``match``; fails at the deadline."""
     deadline = time.monotonic() + timeout_s
     types = [msg_type] if isinstance(msg_type, str) else msg_type
     while (remaining := deadline - time.monotonic()) > 0:
         msg = conn.recv_match(type=types, blocking=True, timeout=min(remaining, 0.5))
-        if msg is not None and all(getattr(msg, k, None) == v for k, v in match.items()):
+        if msg is not None and all(_field(msg, k) == v for k, v in match.items()):
             return msg
     raise AssertionError(f"no {types} matching {match} within {timeout_s} s")
 

@@ -1,0 +1,111 @@
+"""The parameters of one simulated autopilot (MAVLink parameter protocol).
+
+A small, fixed set, every value a ``MAV_PARAM_TYPE_REAL32``, in a fixed
+order (``param_index``), so that ``param_count`` is always the number a
+ground station receives. ``PARAM_SET`` takes effect at once; a value out of
+range or not finite is refused, and the answer is the unchanged value (as
+ArduPilot and PX4 answer a refused set).
+
+| name | unit | meaning |
+|---|---|---|
+| COM_OF_LOSS_T | s | offboard setpoint-loss timeout, simulation time (PX4's name) |
+| FW_AIRSPD_TRIM | m/s | cruise speed of position mode and of the failsafe (PX4's name) |
+| FORM_AX_MAX, FORM_AY_MAX, FORM_AZ_MAX | m/s^2 | input bounds of Eq. (2) |
+| SR_<STREAM> | Hz | rate of a telemetry stream on the ground-station link; 0 = off |
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from sitl_plant.config import StreamRates, VehicleConfig
+from sitl_plant.streams import STREAM_IDS
+
+STREAM_PARAM = {
+    "heartbeat": "SR_HEARTBEAT",
+    "sys_status": "SR_SYS_STATUS",
+    "global_position_int": "SR_GLOBAL_POS",
+    "gps_raw_int": "SR_GPS_RAW",
+    "local_position_ned": "SR_LOCAL_POS",
+    "attitude": "SR_ATTITUDE",
+    "vfr_hud": "SR_VFR_HUD",
+    "extended_sys_state": "SR_EXT_STATE",
+    "battery_status": "SR_BATTERY",
+    "system_time": "SR_SYSTEM_TIME",
+    "position_target_local_ned": "SR_POS_TARGET",
+    "home_position": "SR_HOME",
+}
+assert set(STREAM_PARAM) == set(STREAM_IDS)
+MAX_RATE_HZ = 1000.0
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    name: str
+    minimum: float
+    maximum: float
+
+
+class VehicleParameters:
+    """Current values, by name, in protocol order; ``on_change`` hears accepted sets."""
+
+    def __init__(
+        self,
+        vehicle: VehicleConfig,
+        gcs_rates: StreamRates,
+        on_change: Callable[[str, float], None] | None = None,
+    ) -> None:
+        a_x, a_y, a_z = vehicle.a_max_m_s2
+        initial: list[tuple[ParamSpec, float]] = [
+            (ParamSpec("COM_OF_LOSS_T", 0.01, 3600.0), vehicle.setpoint_timeout_s),
+            (ParamSpec("FW_AIRSPD_TRIM", 0.01, 1000.0), vehicle.cruise_speed_m_s),
+            (ParamSpec("FORM_AX_MAX", 0.01, 1000.0), a_x),
+            (ParamSpec("FORM_AY_MAX", 0.01, 1000.0), a_y),
+            (ParamSpec("FORM_AZ_MAX", 0.01, 1000.0), a_z),
+        ]
+        initial += [
+            (ParamSpec(name, 0.0, MAX_RATE_HZ), float(getattr(gcs_rates, stream)))
+            for stream, name in STREAM_PARAM.items()
+        ]
+        self.specs = tuple(spec for spec, _ in initial)
+        self.values = {spec.name: float(value) for spec, value in initial}
+        self._index = {spec.name: i for i, spec in enumerate(self.specs)}
+        self.on_change = on_change
+
+    @property
+    def count(self) -> int:
+        return len(self.specs)
+
+    def index_of(self, name: str) -> int | None:
+        return self._index.get(name)
+
+    def name_at(self, index: int) -> str | None:
+        return self.specs[index].name if 0 <= index < len(self.specs) else None
+
+    def set(self, name: str, value: float) -> bool:
+        """Apply a PARAM_SET; False (value unchanged) if refused or unknown."""
+        index = self._index.get(name)
+        if index is None:
+            return False
+        spec = self.specs[index]
+        if not math.isfinite(value) or not spec.minimum <= value <= spec.maximum:
+            return False
+        self.values[name] = float(value)
+        if self.on_change is not None:
+            self.on_change(name, float(value))
+        return True
+
+    @property
+    def setpoint_timeout_s(self) -> float:
+        return self.values["COM_OF_LOSS_T"]
+
+    @property
+    def cruise_speed_m_s(self) -> float:
+        return self.values["FW_AIRSPD_TRIM"]
+
+    @property
+    def a_max_m_s2(self) -> tuple[float, float, float]:
+        v = self.values
+        return (v["FORM_AX_MAX"], v["FORM_AY_MAX"], v["FORM_AZ_MAX"])

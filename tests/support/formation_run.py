@@ -1,0 +1,42 @@
+"""A real-time ``formation run`` for ground-station tests, always stopped."""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tests.support.ports import free_udp_block
+from tests.support.processes import FORMATION, Process, started
+from tests.support.scenarios import ports_of, scenario_dict, write_scenario
+
+
+@dataclass
+class LiveRun:
+    process: Process
+    run_dir: Path
+    scenario: Path
+    gcs_port: int
+    link_base_port: int
+
+
+@contextlib.contextmanager
+def live_formation(
+    tmp: Path, base: str = "case1", duration_s: float = 300.0, **changes: Any
+) -> Iterator[LiveRun]:
+    """``formation run`` in real time with its ground-station link aimed at a free port.
+
+    Stopped with SIGINT (as Ctrl-C) when the block ends.
+    """
+    path = write_scenario(tmp, scenario_dict(base, duration_s=duration_s, **changes))
+    gcs_port = free_udp_block(1)
+    run_dir = tmp / "run"
+    args = [*FORMATION, "run", str(path), "--realtime", "--out", str(run_dir)]
+    args += ["--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+    with started(args, tmp, "formation-run") as process:
+        yield LiveRun(process, run_dir, path, gcs_port, ports_of(path)[0])
+        process.signal(signal.SIGINT)
+        process.wait(60)
