@@ -58,7 +58,8 @@ class Child:
             return self.popen.wait()
 
     def log_tail(self, lines: int = 5) -> str:
-        self._stderr.flush()
+        if not self._stderr.closed:
+            self._stderr.flush()
         text = self.stderr_path.read_text(errors="replace").strip().splitlines()
         return "\n".join(text[-lines:])
 

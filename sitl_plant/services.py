@@ -13,6 +13,9 @@ vehicle's outbox on the link it came from.
 * PING and TIMESYNC requests are answered (PING targeted at the requester;
   the TIMESYNC of this MAVLink version has no target fields); the vehicle's
   clock is simulation time (TIMESYNC in ns since boot).
+* MAVLink FTP is not offered (no FTP capability bit): every
+  FILE_TRANSFER_PROTOCOL request gets a NAK ``UnknownCommand`` at once, so a
+  client falls back to the parameter protocol instead of timing out.
 * REQUEST_DATA_STREAM (the pre-2019 stream request MAVProxy still sends) is
   tolerated and ignored: rates are SET_MESSAGE_INTERVAL's and the SR_*
   parameters' business.
@@ -20,6 +23,7 @@ vehicle's outbox on the link it came from.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 
 from mavlink_dialect.codec import MavMessage
@@ -85,11 +89,29 @@ def handle(
     elif msg_type == "TIMESYNC":
         if msg.tc1 == 0:  # a request (this TIMESYNC has no target fields)
             reply(mavlink.MAVLink_timesync_message(round(k.time_s * 1e9), msg.ts1))
+    elif msg_type == "FILE_TRANSFER_PROTOCOL":
+        reply(_ftp_nak(msg))
     elif msg_type == "REQUEST_DATA_STREAM":
         pass
     else:
         return False
     return True
+
+
+FTP_NAK = 129
+FTP_ERR_UNKNOWN_COMMAND = 7
+_FTP_HEADER = struct.Struct("<HBBBBBBI")
+
+
+def _ftp_nak(msg: MavMessage) -> MavMessage:
+    """A NAK of any MAVLink FTP request (sequence + 1, same session, one error byte)."""
+    seq, session, opcode, *_ = _FTP_HEADER.unpack(bytes(msg.payload[: _FTP_HEADER.size]))
+    header = _FTP_HEADER.pack((seq + 1) & 0xFFFF, session, FTP_NAK, 1, opcode, 0, 0, 0)
+    payload = [*list(header), FTP_ERR_UNKNOWN_COMMAND]
+    payload += [0] * (251 - len(payload))
+    return mavlink.MAVLink_file_transfer_protocol_message(
+        0, msg.get_srcSystem(), msg.get_srcComponent(), payload
+    )
 
 
 def _answer(

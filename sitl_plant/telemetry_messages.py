@@ -61,6 +61,9 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_PREARM_CHECK
 )
 """Present, enabled and healthy: PREARM_CHECK is what makes MAVSDK call it armable."""
+HEALTHY = SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
+"""No geofence is present, and none is breached: healthy, as ArduPilot reports it (MAVProxy
+announces a breach when a vehicle's geofence bit is not healthy)."""
 
 BATTERY_FULL_V = 16.8
 BATTERY_EMPTY_V = 14.0
@@ -109,7 +112,7 @@ def sys_status(k: Kinematics) -> MavMessage:
     return mavlink.MAVLink_sys_status_message(
         SENSORS,
         SENSORS,
-        SENSORS,
+        HEALTHY,
         100,
         round(battery_voltage_v(k.time_s) * 1000),
         -1,
