@@ -138,6 +138,7 @@ class CompanionCore:
         self._lost = False
         self._answered_ms: int | None = None
         self._pending: list[MavMessage] = []
+        self._last_step_s: float | None = None
         """Lockstep: camera packets wait for the telemetry of their step, so that the
         pose at their image time is interpolated, not extrapolated."""
         self._telemetry_now_s: float | None = None
@@ -291,8 +292,12 @@ class CompanionCore:
         clock = self._solve_clock
         started = clock() if clock else 0.0
         for msg in self._pending:
+            if self._last_step_s is not None and msg.time_usec / 1e6 <= self._last_step_s:
+                # Its step is already answered: a run repeats only if this stays at 0.
+                self.counters["camera_late_for_its_step"] += 1
             self._measure(msg)
         self._pending.clear()
+        self._last_step_s = time_s
         state = self._reference_state(time_s)
         estimate: NeighbourEstimate | None = None
         output: ControlOutput | None = None

@@ -119,7 +119,6 @@ class CompanionRunner:
             poller.register(sock, select.POLLIN)
         camera_fd, link_fd = camera.fileno(), link.fileno()
         clock = time.monotonic
-        perf_ns = time.perf_counter_ns
         while not signals:
             now = clock()
             if self.stop_check is not None and self.stop_check(now):
@@ -133,29 +132,36 @@ class CompanionRunner:
                 due = min(due, now + STOP_CHECK_PERIOD_S) if due is not None else now + 1.0
             timeout_ms = None if due is None else max(0.0, (due - now) * 1000.0)
             ready = {fd for fd, _ in poller.poll(timeout_ms)}
-            camera_in_ns: int | None = None
-            # Camera first: in lockstep the plant sends a step's frame before its telemetry.
+            camera_in_ns = None
             if camera_fd in ready:
-                while True:
-                    try:
-                        data = camera.recv(MAX_DATAGRAM)
-                    except BlockingIOError:
-                        break
-                    arrived = perf_ns()
-                    if core.receive_camera(data, clock()):
-                        camera_in_ns = arrived
+                camera_in_ns = self._drain_camera(camera)
                 self._send(link, camera_in_ns)
-            if link_fd in ready:
-                while True:
-                    try:
-                        data = link.recv(MAX_DATAGRAM)
-                    except BlockingIOError:
-                        break
-                    core.receive_link(data, clock())
-                    self._send(link, camera_in_ns)
+            while link_fd in ready:
+                try:
+                    data = link.recv(MAX_DATAGRAM)
+                except BlockingIOError:
+                    break
+                # Camera first, before every telemetry datagram: in lockstep the plant
+                # sends a step's frame before its telemetry, and the next step's pair
+                # can arrive while this loop is still answering the previous one.
+                camera_in_ns = self._drain_camera(camera) or camera_in_ns
+                core.receive_link(data, clock())
+                self._send(link, camera_in_ns)
             if len(ready - {camera_fd, link_fd}):
                 with contextlib.suppress(BlockingIOError):
                     wake.recv(64)
+
+    def _drain_camera(self, camera: socket.socket) -> int | None:
+        """Read every waiting camera datagram; the arrival time of the last reference one."""
+        arrived: int | None = None
+        while True:
+            try:
+                data = camera.recv(MAX_DATAGRAM)
+            except BlockingIOError:
+                return arrived
+            now_ns = time.perf_counter_ns()
+            if self.core.receive_camera(data, time.monotonic()):
+                arrived = now_ns
 
     def _send(self, link: socket.socket, camera_in_ns: int | None) -> None:
         for datagram in self.core.take_outgoing():

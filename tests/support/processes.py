@@ -27,8 +27,9 @@ class Process:
         )
 
     def output(self) -> str:
-        self._stdout.flush()
-        self._stderr.flush()
+        for stream in (self._stdout, self._stderr):
+            if not stream.closed:
+                stream.flush()
         return self.stdout_path.read_text() + self.stderr_path.read_text()
 
     def wait(self, timeout_s: float) -> int:

@@ -1,0 +1,229 @@
+"""``formation run`` end to end: the paper's cases as networked processes, and its edges."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.support.processes import FORMATION, started, wait_until
+from tests.support.scenarios import scenario_dict, write_scenario
+
+pytestmark = pytest.mark.processes
+
+
+def formation_run(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, str]:
+    path = write_scenario(tmp, data, f"{name}.yaml")
+    out = tmp / name
+    result = subprocess.run(
+        [*FORMATION, "run", str(path), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr
+    return out, result.stdout
+
+
+def metrics_of(run: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads((run / "metrics.json").read_text())
+    return data
+
+
+@pytest.mark.parametrize(
+    ("case", "duration_s", "settle_by_s", "rms_below_m"),
+    [("case1", 30.0, 6.0, 0.15), ("case2", 20.0, 8.0, 0.6), ("case3", 20.0, 8.0, 0.7)],
+)
+def test_the_papers_cases_reach_their_formation(
+    tmp_path: Path, case: str, duration_s: float, settle_by_s: float, rms_below_m: float
+) -> None:
+    run, stdout = formation_run(tmp_path, scenario_dict(case, duration_s=duration_s), case)
+    m = metrics_of(run)
+    assert (m["scenario"], m["mode"], m["steps"]) == (case, "lockstep", round(duration_s / 0.01))
+    assert m["late_or_missed_steps"] == 0
+    for v in m["vehicles"]:
+        where = f"{case} UAV {v['sysid']}"
+        assert v["settling_time_s"] is not None, where
+        assert v["settling_time_s"] <= settle_by_s, where
+        assert v["rms_error_last_10s_m"] < rms_below_m, where
+        assert max(v["max_abs_accel_m_s2"]) <= 5.0 + 1e-6, where
+        assert v["setpoints_received"] == m["steps"], where
+    for plot in ("trajectories_3d", "inputs", "virtual_inputs", "inner_loop_errors",
+                 "position_errors", "solve_time"):  # fmt: skip
+        assert (run / f"{plot}.png").stat().st_size > 10_000
+    assert "settle" in stdout
+    assert str(run) in stdout
+
+
+def test_two_lockstep_runs_of_one_seed_are_identical_and_another_seed_is_not(
+    tmp_path: Path,
+) -> None:
+    data = scenario_dict("case1", duration_s=4.0)
+    a, _ = formation_run(tmp_path, data, "a")
+    b, _ = formation_run(tmp_path, data, "b")
+    c, _ = formation_run(tmp_path, data, "c", "--seed", "7")
+    truth = [(r / "truth.csv").read_bytes() for r in (a, b, c)]
+    for run in (a, b):
+        for sysid in (1, 2, 3, 4):
+            stats = json.loads((run / f"companion-{sysid}.json").read_text())
+            assert "camera_late_for_its_step" not in stats, stats
+    assert truth[0] == truth[1]
+    assert truth[0] != truth[2]
+    assert metrics_of(c)["seed"] == 7
+
+
+def processes_of(run_dir: Path) -> list[int]:
+    """The plant and companion processes of a run (their command lines name its directory)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == os.getpid():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        children = (" plant ", " companion ")
+        if str(run_dir) in cmdline and any(role in cmdline for role in children):
+            pids.append(int(entry.name))
+    return pids
+
+
+def test_ctrl_c_stops_every_process_and_keeps_what_was_flown(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1", duration_s=600.0))
+    run_dir = tmp_path / "interrupted"
+    args = [*FORMATION, "run", str(path), "--realtime", "--out", str(run_dir)]
+    args += ["--gcs", "udpout:127.0.0.1:9"]  # nobody listens: the link only sends
+    with started(args, tmp_path, "run") as run:
+        wait_until(lambda: (run_dir / "truth.csv").exists() and len(processes_of(run_dir)) == 5,
+                   60, "the plant and four companions")  # fmt: skip
+        wait_until(lambda: (run_dir / "truth.csv").stat().st_size > 200_000, 60, "some flight")
+        run.signal(signal.SIGINT)
+        assert run.wait(60) == 130, run.output()
+    wait_until(lambda: not processes_of(run_dir), 10, "every child to be gone")
+    m = metrics_of(run_dir)
+    steps = m["steps"]
+    assert steps > 100
+    assert all(v["samples"] == steps for v in m["vehicles"])
+    assert "interrupted" in run.output()
+    lines = (run_dir / "truth.csv").read_text().splitlines()
+    assert len(lines) == 1 + 4 * steps  # header + whole rows only
+    for sysid in (1, 2, 3, 4):
+        assert json.loads((run_dir / f"companion-{sysid}.json").read_text())["setpoints_sent"] > 0
+
+
+BAD_INPUTS = [
+    ({"unknown_key": 1}, "unknown_key: Extra inputs are not permitted"),
+    ({"dt_s": "0.01"}, "dt_s: Input should be a valid number"),
+    ({"dt_s": -0.01}, "dt_s: Input should be greater than 0"),
+    ({"duration_s": float("nan")}, "duration_s: Input should be a finite number"),
+    ({"name": None}, "name: Input should be a valid string"),
+    ({"camera": {"rate_hz": 0}}, "camera.rate_hz: Input should be greater than 0"),
+    ({"start": {"armed": 1}}, "start.armed: Input should be a valid boolean"),
+]
+
+
+@pytest.mark.parametrize(("change", "message"), BAD_INPUTS, ids=[m for _, m in BAD_INPUTS])
+@pytest.mark.parametrize("command", ["run", "check"])
+def test_bad_scenarios_are_refused_in_one_line_before_anything_starts(
+    tmp_path: Path, command: str, change: dict[str, Any], message: str
+) -> None:
+    data = scenario_dict("case1")
+    data.update(change)
+    path = write_scenario(tmp_path, data)
+    result = subprocess.run(
+        [
+            *FORMATION,
+            command,
+            str(path),
+            *(["--out", str(tmp_path / "r")] if command == "run" else []),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert message in result.stderr
+    assert str(path) in result.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def vehicles_with(changes: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
+    vehicles: list[dict[str, Any]] = scenario_dict("case1")["vehicles"]
+    for index, change in changes.items():
+        vehicles[index].update(change)
+    return vehicles
+
+
+TOPOLOGY = [
+    (
+        vehicles_with({1: {"reference_sysid": 9}}),
+        "vehicles[1].reference_sysid: UAV 9 does not exist",
+    ),
+    (vehicles_with({1: {"reference_sysid": 4}, 3: {"reference_sysid": 2}}), "cycle"),
+    (vehicles_with({2: {"sysid": 2}}), "vehicles[2].sysid: 2 is used twice"),
+    (
+        vehicles_with({1: {"offset_ned_m": [1, 2]}}),
+        "vehicles[1].offset_ned_m: expected 3 numbers, got 2",
+    ),
+    (vehicles_with({0: {"reference_sysid": 2}}), "a leader follows the path"),
+]
+
+
+@pytest.mark.parametrize(("vehicles", "message"), TOPOLOGY, ids=[m for _, m in TOPOLOGY])
+def test_impossible_topologies_are_refused(
+    tmp_path: Path, vehicles: list[dict[str, Any]], message: str
+) -> None:
+    data = scenario_dict("case1", vehicles=vehicles)
+    result = subprocess.run(
+        [*FORMATION, "check", str(write_scenario(tmp_path, data))],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert result.stderr.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [(None, "no such file"), ("name: [unclosed", "not valid YAML"), ("- a\n- b\n", "a mapping")],
+)
+def test_missing_and_unreadable_files_are_one_line_errors(
+    tmp_path: Path, content: str | None, message: str
+) -> None:
+    path = tmp_path / "scenario.yaml"
+    if content is not None:
+        path.write_text(content)
+    result = subprocess.run(
+        [*FORMATION, "run", str(path)], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert result.returncode == 2
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert result.stderr.count("\n") == 1
+
+
+def test_check_prints_the_bounds_and_refuses_a_path_too_aggressive(tmp_path: Path) -> None:
+    ok = subprocess.run(
+        [*FORMATION, "check", "configs/case2.yaml"], capture_output=True, text=True, check=False
+    )
+    assert ok.returncode == 0
+    assert "lambda1 = sup|g'| = 2.5" in ok.stdout
+    assert "can be flown" in ok.stdout
+    wiggle = {"sin": [{"amplitude": 5.0, "wavenumber": 2.0}]}
+    wild = scenario_dict(
+        "case2", path={"x_of_t": {"poly": [0, 3.0]}, "y_of_x": wiggle, "z_of_x": {"poly": [0]}}
+    )
+    bad = subprocess.run(
+        [*FORMATION, "check", str(write_scenario(tmp_path, wild))],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    assert bad.returncode == 1
+    assert "CANNOT be flown" in bad.stdout
