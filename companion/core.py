@@ -215,7 +215,8 @@ class CompanionCore:
             self._control_now(now_s)
 
     def receive_camera(self, data: bytes, now_s: float) -> bool:
-        """Camera packets; True when a detection of the reference was used."""
+        """Camera packets; True when a detection of the reference was used (in lockstep:
+        queued for the coming step)."""
         decoded = self.camera.decode(data)
         if decoded.errors:
             self.counters["camera_datagrams_with_errors"] += 1
@@ -232,6 +233,7 @@ class CompanionCore:
                 continue
             if self.lockstep:
                 self._pending.append(msg)
+                used = True  # by the step whose telemetry comes next
             else:
                 used |= self._measure(msg)
         if used and not self.lockstep and self.own.latest is not None:

@@ -182,6 +182,21 @@ def format_bounds(b: Any) -> str:
     return "\n".join(lines)
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    from formation.bench import run_bench
+
+    print(
+        run_bench(
+            scenarios=args.scenarios,
+            uavs=args.uavs,
+            duration_s=args.duration,
+            realtime=args.realtime,
+            out=Path(args.out),
+        )
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation",
@@ -234,6 +249,27 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a scenario and check its path's input bounds")
     check.add_argument("scenario", metavar="SCENARIO")
     check.set_defaults(func=cmd_check)
+
+    bench = sub.add_parser("bench", help="measure speed and latency (figures, not a test)")
+    bench.add_argument(
+        "--scenarios",
+        nargs="*",
+        default=["case1", "case3"],
+        metavar="NAME",
+        help="configs/NAME.yaml or a path (default: case1 case3)",
+    )
+    bench.add_argument(
+        "--uavs",
+        nargs="*",
+        type=int,
+        default=[],
+        metavar="N",
+        help="also generated scenarios of N UAVs each (e.g. 8 64 128)",
+    )
+    bench.add_argument("--duration", type=float, metavar="S", help="override every duration_s")
+    bench.add_argument("--realtime", action="store_true", help="also fly each in real time")
+    bench.add_argument("--out", default="runs/bench", metavar="DIR")
+    bench.set_defaults(func=cmd_bench)
     return parser
 
 

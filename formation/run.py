@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import json
+import os
 import select
 import signal
 import sys
@@ -121,8 +122,12 @@ def run_formation(
     out: Path | None = None,
     overrides: dict[str, Any] | None = None,
     gcs: Address | None = None,
-    terminal: TextIO = sys.stdout,
+    terminal: TextIO | None = sys.stdout,
+    plots: bool = True,
 ) -> RunOutcome:
+    """Fly the scenario; ``terminal`` None runs quietly, ``plots`` False skips the figures."""
+    if terminal is None:
+        terminal = open(os.devnull, "w")  # noqa: SIM115
     scenario, run_dir, resolved = prepare(scenario_path, overrides or {}, out)
     if gcs is None and not lockstep:
         gcs = Address(host=ports.DEFAULT_HOST, port=ports.GCS_PORT)
@@ -192,7 +197,7 @@ def run_formation(
     if plant_code not in (0, None) and not failure and not interrupted:
         failure = f"the plant exited with {plant_code}: {plant.log_tail()}"
     completed = not failure and not interrupted
-    metrics = _results(scenario, run_dir, lockstep, terminal)
+    metrics = _results(scenario, run_dir, lockstep, terminal, plots)
     if interrupted:
         message = "interrupted: results cover what was flown"
     elif failure:
@@ -203,7 +208,7 @@ def run_formation(
 
 
 def _results(
-    scenario: Scenario, run_dir: Path, lockstep: bool, terminal: TextIO
+    scenario: Scenario, run_dir: Path, lockstep: bool, terminal: TextIO, plots: bool
 ) -> dict[str, Any] | None:
     """metrics.json and the plots from the run directory, and the summary on the terminal."""
     from formation.metrics import compute_metrics, format_summary, read_statuses, read_truth
@@ -229,10 +234,11 @@ def _results(
         wall_s=float(runner.get("wall_s") or 0.0),
     )
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    plots = make_all_plots(run_dir, scenario, truth, statuses)
     print(format_summary(metrics), file=terminal)
     print(f"\nrun directory: {run_dir}", file=terminal)
-    print("plots: " + ", ".join(p.name for p in plots), file=terminal)
+    if plots:
+        made = make_all_plots(run_dir, scenario, truth, statuses)
+        print("plots: " + ", ".join(p.name for p in made), file=terminal)
     return metrics
 
 
