@@ -1,0 +1,238 @@
+"""MAVLink 2 frames made and read from the generated classes' own tables.
+
+pymavlink frames in pure Python: it builds a header object, reads every field
+through generated code and walks the received bytes with a per-frame state
+machine -- about 2.5 us to pack and 7-12 us to parse one message. Here the
+same work is one ``struct`` call per payload and per header and one
+``fastcrc`` call per checksum (the CRC pymavlink itself uses), driven by a
+``MessageLayout`` built once, at import, for every class in ``mavlink_map``
+from the metadata mavgen wrote into it (``unpacker``, ``orders``,
+``lengths``, ``array_lengths``, ``crc_extra``, ...).
+
+The per-field work is compiled, at import, into three straight-line
+functions per message, written as mavgen writes ``pack`` and ``__init__``:
+it keeps the generated code's exact semantics (``o.field[i]`` for array
+elements, ``_<name>_raw`` for ``char`` fields) and, measured, saves up to
+~1 us per message over a table-driven version (``itemgetter``/``attrgetter``
+and ``__init__``). Compiling all 212 messages costs ~50-80 ms at import.
+
+The results are byte for byte what ``message.pack(mav)`` gives and objects
+equal to what ``MAVLink.decode`` returns: instances of the generated class
+with the same attributes, set in the same order (classes with a ``char``
+field are still made by their ``__init__``, which turns the bytes into
+``str``). There is no state here: sequence numbers, error counting and the
+choice between this and pymavlink's own code are the codec's (``codec.py``).
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from fastcrc.crc16 import mcrf4xx
+
+from mavlink_dialect.generated import formation as mavlink
+
+MAVLINK2_MARKER = 0xFD
+MAVLINK1_MARKER = 0xFE
+HEADER_LEN = 10
+"""MAVLink 2 header: marker, length, two flag bytes, seq, sysid, compid, 3-byte id."""
+CHECKSUM_LEN = 2
+SIGNATURE_LEN = 13
+IFLAG_SIGNED = 0x01
+
+_HEADER_START = struct.Struct("<BBBBBBB")
+"""Marker to component id; the 3-byte message id follows, precomputed per layout."""
+_HEADER = struct.Struct("<BBBBBBBHB")
+
+_Builder = Callable[[tuple[Any, ...], Any, bytearray, int], Any]
+
+
+@dataclass(frozen=True, slots=True)
+class MessageLayout:
+    """How one generated message class maps to and from its wire bytes.
+
+    "Declared order" is the order of the class's ``__init__`` parameters
+    (``fieldnames``, extension fields last); "wire order" is MAVLink 2's
+    (``ordered_fieldnames``, sorted by type size), the order of ``payload``.
+    """
+
+    cls: type[Any]
+    msg_id: int
+    name: str
+    payload: struct.Struct
+    """The class's own ``unpacker``: the whole payload in wire order."""
+    id_bytes: bytes
+    crc_extra: bytes
+    payload_of: Callable[[Any], bytes]
+    """Message object -> untrimmed payload, reading it as the generated ``pack`` does."""
+    payload_from: Callable[..., bytes]
+    """Field values in declared order -> the same payload; extension fields optional."""
+    build: _Builder
+    """(unpacked payload, header, frame, CRC) -> the object ``MAVLink.decode`` makes."""
+
+    def frame(
+        self, payload: bytes, seq: int, system_id: int, component_id: int
+    ) -> tuple[bytes, bytes, int]:
+        """One unsigned MAVLink 2 frame; returns it, its trimmed payload and its CRC.
+
+        Exactly ``MAVLink_message._pack``: the payload loses its trailing
+        zero bytes but keeps at least one, and the CRC covers the header
+        after the marker, the payload and ``crc_extra``.
+        """
+        body = payload.rstrip(b"\x00") or payload[:1]
+        frame = (
+            _HEADER_START.pack(MAVLINK2_MARKER, len(body), 0, 0, seq, system_id, component_id)
+            + self.id_bytes
+            + body
+        )
+        crc: int = mcrf4xx(self.crc_extra, mcrf4xx(frame[1:]))
+        return frame + crc.to_bytes(2, "little"), body, crc
+
+    def checksum(self, data: bytes, start: int, end: int) -> int:
+        """The CRC the unsigned frame ``data[start:end]`` should carry."""
+        crc: int = mcrf4xx(self.crc_extra, mcrf4xx(data[start + 1 : end - CHECKSUM_LEN]))
+        return crc
+
+    def read(self, data: bytes, start: int, end: int) -> Any | None:
+        """The message object of the unsigned frame ``data[start:end]``; None if its CRC is bad.
+
+        As ``MAVLink.decode``: a payload shorter than the struct is padded
+        with zeros (MAVLink 2 trims them), a longer one is cut.
+        """
+        crc = carried_checksum(data, end)
+        if crc != mcrf4xx(self.crc_extra, mcrf4xx(data[start + 1 : end - CHECKSUM_LEN])):
+            return None
+        _, length, _, compat, seq, system_id, component_id, _, _ = _HEADER.unpack_from(data, start)
+        size = self.payload.size
+        if length >= size:
+            unpacked = self.payload.unpack_from(data, start + HEADER_LEN)
+        else:
+            offset = start + HEADER_LEN
+            unpacked = self.payload.unpack(data[offset : offset + length] + bytes(size - length))
+        header = mavlink.MAVLink_header(
+            self.msg_id, 0, compat, length, seq, system_id, component_id
+        )
+        return self.build(unpacked, header, bytearray(data[start:end]), crc)
+
+
+def carried_checksum(data: bytes, end: int) -> int:
+    """The CRC carried by the frame that ends at ``end``."""
+    return data[end - 2] | data[end - 1] << 8
+
+
+def message_id(data: bytes, start: int) -> int:
+    """The message id in the MAVLink 2 header at ``start``."""
+    return data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+
+
+def _source(cls: type[Any]) -> str:
+    """The three per-message functions, written as mavgen writes ``pack`` and ``__init__``."""
+    declared: list[str] = list(cls.fieldnames)
+    wire: list[str] = list(cls.ordered_fieldnames)
+    types = dict(zip(declared, cls.fieldtypes, strict=True))
+    # ``array_lengths`` and ``lengths`` (struct items per field) are in wire
+    # order; see mavgen_python.generate.
+    array_length = dict(zip(wire, cls.array_lengths, strict=True))
+    items = dict(zip(wire, cls.lengths, strict=True))
+
+    def pack_args(reader: str) -> str:
+        """The ``pack`` arguments, reading fields as ``reader.field`` or as plain names."""
+        args = []
+        for name in wire:
+            base = f"{reader}.{name}" if reader else name
+            if types[name] == "char":
+                args.append(f"{reader}._{name}_raw" if reader else name)
+            elif array_length[name] == 0:
+                args.append(base)
+            else:
+                args.extend(f"{base}[{i}]" for i in range(array_length[name]))
+        return ", ".join(args)
+
+    first_item: dict[str, int] = {}
+    total = 0
+    for name in wire:
+        first_item[name] = total
+        total += items[name]
+
+    def value(name: str) -> str:
+        first, count = first_item[name], items[name]
+        if types[name] == "char":
+            return f'u[{first}].rstrip(b"\\x00")'
+        return f"u[{first}]" if count == 1 else f"list(u[{first}:{first + count}])"
+
+    lines = [
+        "def payload_of(o):",
+        f"    return _pack({pack_args('o')})",
+        f"def {cls.msgname}({', '.join(declared)}):",
+        f"    return _pack({pack_args('')})",
+        "def build(u, header, msgbuf, crc):",
+    ]
+    # pymavlink's decode sets _payload from byte 6 of the frame, inside the
+    # MAVLink 2 header; kept, since it is what its objects hold.
+    frame_attributes = [
+        "    o._msgbuf = msgbuf",
+        "    o._payload = msgbuf[6:-2]",
+        "    o._crc = crc",
+        "    o._header = header",
+    ]
+    if any(types[name] == "char" for name in declared):
+        lines.append(f"    o = _cls({', '.join(value(name) for name in declared)})")
+        lines.extend(frame_attributes)
+    else:
+        # What MAVLink_message.__init__, the class's __init__ and
+        # MAVLink.decode leave on the object, in the order they set it.
+        lines += [
+            "    o = _new(_cls)",
+            "    o._header = header",
+            "    o._payload = msgbuf[6:-2]",
+            "    o._msgbuf = msgbuf",
+            "    o._crc = crc",
+            "    o._fieldnames = _fieldnames",
+            "    o._type = _type",
+            "    o._signed = False",
+            "    o._link_id = None",
+            "    o._instances = None",
+            "    o._instance_field = _instance_field",
+            "    o._instance_offset = _instance_offset",
+        ]
+        lines.extend(f"    o.{name} = {value(name)}" for name in declared)
+    lines.append("    return o")
+    return "\n".join(lines) + "\n"
+
+
+def _layout(cls: type[Any]) -> MessageLayout:
+    namespace: dict[str, Any] = {
+        "_pack": cls.unpacker.pack,
+        "_new": object.__new__,
+        "_cls": cls,
+        "_fieldnames": cls.fieldnames,
+        "_type": cls.msgname,
+        "_instance_field": cls.instance_field,
+        "_instance_offset": cls.instance_offset,
+    }
+    exec(compile(_source(cls), f"<framing of {cls.msgname}>", "exec"), namespace)
+    payload_from = namespace[cls.msgname]
+    payload_from.__defaults__ = cls.__init__.__defaults__
+    return MessageLayout(
+        cls=cls,
+        msg_id=cls.id,
+        name=cls.msgname,
+        payload=cls.unpacker,
+        id_bytes=cls.id.to_bytes(3, "little"),
+        crc_extra=bytes((cls.crc_extra,)),
+        payload_of=namespace["payload_of"],
+        payload_from=payload_from,
+        build=namespace["build"],
+    )
+
+
+LAYOUTS: dict[int, MessageLayout] = {
+    msg_id: _layout(cls) for msg_id, cls in mavlink.mavlink_map.items()
+}
+"""Every message of the dialect, by id."""
+LAYOUTS_BY_CLASS: dict[type[Any], MessageLayout] = {
+    layout.cls: layout for layout in LAYOUTS.values()
+}
