@@ -61,9 +61,11 @@ from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
-from mavlink_dialect.setpoint import accel_setpoint_message, velocity_frame_to_ned
+from mavlink_dialect.setpoint import accel_setpoint_fields, velocity_frame_to_ned
 from mavlink_dialect.telemetry import OwnState, time_boot_ms
 
+MSG_ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+MSG_ID_FORMATION_STATUS = mavlink.MAVLINK_MSG_ID_FORMATION_STATUS
 TRACKING_TIMEOUT_S = 0.1
 """A reference not measured for longer than this is coasting."""
 HEARTBEAT_PERIOD_S = 1.0
@@ -327,15 +329,14 @@ class CompanionCore:
                 limits.v_min_m_s,
             ).accel_cmd_m_s2
         ned = velocity_frame_to_ned(*accel, own.chi_rad, own.gamma_rad)
-        setpoint = accel_setpoint_message(stamp_ms, self.sysid, AUTOPILOT_COMPONENT_ID, ned)
+        setpoint = accel_setpoint_fields(stamp_ms, self.sysid, AUTOPILOT_COMPONENT_ID, ned)
         solve_us = round((clock() - started) * 1e6) if clock else 0
         self.last_solve_time_us = solve_us
-        frames = [self.link.encode(setpoint)]
-        frames.append(
-            self.link.encode(
-                self._status(time_s, state, ref_pos, ref_vel, estimate, output, accel, solve_us)
-            )
-        )
+        status = self._status(time_s, state, ref_pos, ref_vel, estimate, output, accel, solve_us)
+        frames = [
+            self.link.encode_fields(MSG_ID_SET_POSITION_TARGET_LOCAL_NED, *setpoint),
+            self.link.encode_fields(MSG_ID_FORMATION_STATUS, *status),
+        ]
         frames.extend(self.link.encode(m) for m in self.engagement.due(time_s))
         if self.lockstep and time_s >= self._next_vehicle_heartbeat_s:
             self._next_vehicle_heartbeat_s = time_s + HEARTBEAT_PERIOD_S
@@ -353,27 +354,29 @@ class CompanionCore:
         output: ControlOutput | None,
         accel: tuple[float, float, float],
         solve_us: int,
-    ) -> MavMessage:
+    ) -> tuple[object, ...]:
+        """FORMATION_STATUS's fields in declared order."""
         o = output
-        return mavlink.MAVLink_formation_status_message(
+        nan = math.nan
+        return (
             round(time_s * 1e6),
             self.config.reference_sysid or 0,
             state,
-            list(ref_pos),
-            list(ref_vel),
-            estimate.pos_cov_trace_m2 if estimate else math.nan,
-            estimate.vel_cov_trace_m2_s2 if estimate else math.nan,
-            self.estimator.last_nis if self.path is None else math.nan,
-            list(o.u_ned_m_s) if o else list(NAN3),
-            o.v_d_m_s if o else math.nan,
-            o.chi_d_rad if o else math.nan,
-            o.gamma_d_rad if o else math.nan,
-            o.s_v_m_s if o else math.nan,
-            o.s_chi_rad if o else math.nan,
-            o.s_gamma_rad if o else math.nan,
-            list(accel),
+            ref_pos,
+            ref_vel,
+            estimate.pos_cov_trace_m2 if estimate else nan,
+            estimate.vel_cov_trace_m2_s2 if estimate else nan,
+            self.estimator.last_nis if self.path is None else nan,
+            o.u_ned_m_s if o else NAN3,
+            o.v_d_m_s if o else nan,
+            o.chi_d_rad if o else nan,
+            o.gamma_d_rad if o else nan,
+            o.s_v_m_s if o else nan,
+            o.s_chi_rad if o else nan,
+            o.s_gamma_rad if o else nan,
+            accel,
             min(solve_us, 0xFFFFFFFF),
-            self.estimator.counters.rejected,
+            self.estimator.rejected,
         )
 
     # -- output -------------------------------------------------------------------

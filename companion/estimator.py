@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -363,18 +364,74 @@ def _wrapped_residual(z: FloatArray, hx: FloatArray) -> FloatArray:
     return y
 
 
+def inverse_3x3(m: FloatArray) -> FloatArray:
+    """Closed-form inverse of a 3 x 3 matrix (the innovation covariance is symmetric
+    positive definite here, so it always exists)."""
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+    r = 1.0 / (a * co_a + b * co_b + c * co_c)
+    return np.array(
+        [
+            [co_a * r, (c * h - b * i) * r, (b * f - c * e) * r],
+            [co_b * r, (a * i - c * g) * r, (c * d - a * f) * r],
+            [co_c * r, (b * g - a * h) * r, (a * e - b * d) * r],
+        ]
+    )
+
+
 class _ExtendedKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
-    """filterpy's EKF without a control input.
+    """filterpy's EKF without a control input and with a cheaper update.
 
     ``predict_x`` is filterpy's documented extension point; the stock one adds
-    ``dot(B, u)`` of the unused control input on every prediction.
+    ``dot(B, u)`` of the unused control input on every prediction. ``update``
+    is filterpy's own (the Joseph form, the same attributes left behind), but
+    inverts the 3 x 3 innovation covariance in closed form and copies ``z``
+    instead of deep-copying it: ``scipy.linalg.inv`` of a 3 x 3 costs 5.8 us
+    here, the closed form 2 us, in an update of about 15 us that runs for
+    every camera frame of every UAV. tests/test_estimator.py checks it against
+    filterpy's update.
     """
 
     x: FloatArray
     F: FloatArray
+    P: FloatArray
+    R: FloatArray
+    S: FloatArray
+    SI: FloatArray
+    K: FloatArray
+    y: FloatArray
+    z: FloatArray
 
     def predict_x(self, u: object = 0) -> None:
         self.x = self.F @ self.x
+
+    def update(
+        self,
+        z: FloatArray,
+        HJacobian: Callable[..., FloatArray],
+        Hx: Callable[..., FloatArray],
+        R: FloatArray | None = None,
+        args: tuple[object, ...] = (),
+        hx_args: tuple[object, ...] = (),
+        residual: Callable[[FloatArray, FloatArray], FloatArray] = np.subtract,
+    ) -> None:
+        if R is None:
+            R = self.R
+        H = HJacobian(self.x, *args)
+        PHT = self.P @ H.T
+        self.S = H @ PHT + R
+        self.SI = inverse_3x3(self.S) if self.dim_z == 3 else np.asarray(np.linalg.inv(self.S))
+        self.K = PHT @ self.SI
+        self.y = residual(z, Hx(self.x, *hx_args))
+        self.x = self.x + self.K @ self.y
+        I_KH = self._I - self.K @ H
+        self.P = I_KH @ self.P @ I_KH.T + self.K @ R @ self.K.T
+        self._log_likelihood = None
+        self._likelihood = None
+        self._mahalanobis = None
+        self.z = np.array(z, copy=True)
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
 
 
 def _quadratic_form(y: list[float], m: list[list[float]]) -> float:
@@ -445,6 +502,11 @@ class NeighbourEstimator:
     def last_nis(self) -> float:
         """NIS of the last gated update (accepted or rejected); NaN before the first."""
         return self._last_nis
+
+    @property
+    def rejected(self) -> int:
+        """Measurements rejected by the gate so far (cheaper than ``counters``)."""
+        return self._rejected
 
     @property
     def counters(self) -> EstimatorCounters:

@@ -115,7 +115,11 @@ class CompanionRunner:
     ) -> None:
         core = self.core
         poller = select.poll()
-        for sock in (camera, link, wake):
+        # In lockstep the plant sends a step's camera frame before its telemetry, so
+        # waking for the telemetry alone, and reading the camera socket then, is
+        # enough -- and halves the wake-ups per step.
+        watched = (link, wake) if self.config.lockstep else (camera, link, wake)
+        for sock in watched:
             poller.register(sock, select.POLLIN)
         camera_fd, link_fd = camera.fileno(), link.fileno()
         clock = time.monotonic

@@ -107,12 +107,13 @@ def body_to_ned(
     )
 
 
-def accel_setpoint_message(
+def accel_setpoint_fields(
     time_boot_ms: int, target_system: int, target_component: int, accel_ned_m_s2: Vec3
-) -> MavMessage:
-    """``SET_POSITION_TARGET_LOCAL_NED``: acceleration only, ``MAV_FRAME_LOCAL_NED``."""
+) -> tuple[int | float, ...]:
+    """``SET_POSITION_TARGET_LOCAL_NED``'s fields in declared order: acceleration only,
+    ``MAV_FRAME_LOCAL_NED`` (for ``MavCodec.encode_fields``)."""
     a_n, a_e, a_d = accel_ned_m_s2
-    return mavlink.MAVLink_set_position_target_local_ned_message(
+    return (
         time_boot_ms,
         target_system,
         target_component,
@@ -130,6 +131,14 @@ def accel_setpoint_message(
         0.0,
         0.0,
     )
+
+
+def accel_setpoint_message(
+    time_boot_ms: int, target_system: int, target_component: int, accel_ned_m_s2: Vec3
+) -> MavMessage:
+    """``SET_POSITION_TARGET_LOCAL_NED``: acceleration only, ``MAV_FRAME_LOCAL_NED``."""
+    fields = accel_setpoint_fields(time_boot_ms, target_system, target_component, accel_ned_m_s2)
+    return mavlink.MAVLink_set_position_target_local_ned_message(*fields)
 
 
 class SetpointRefusal(enum.Enum):

@@ -52,29 +52,31 @@ class OwnState:
     """Flight-path angle, positive climbing, from ATTITUDE.pitch."""
 
 
-def local_position_ned_message(
+def local_position_ned_fields(
     time_ms: int,
     pos_ned_m: tuple[float, float, float],
     speed_m_s: float,
     chi_rad: float,
     gamma_rad: float,
-) -> MavMessage:
-    cg = math.cos(gamma_rad)
-    return mavlink.MAVLink_local_position_ned_message(
+) -> tuple[int, float, float, float, float, float, float]:
+    """LOCAL_POSITION_NED's fields in declared order (for ``MavCodec.encode_fields``)."""
+    horizontal = speed_m_s * math.cos(gamma_rad)
+    return (
         time_ms,
         pos_ned_m[0],
         pos_ned_m[1],
         pos_ned_m[2],
-        speed_m_s * cg * math.cos(chi_rad),
-        speed_m_s * cg * math.sin(chi_rad),
+        horizontal * math.cos(chi_rad),
+        horizontal * math.sin(chi_rad),
         -speed_m_s * math.sin(gamma_rad),
     )
 
 
-def attitude_message(
+def attitude_fields(
     time_ms: int, chi_rad: float, gamma_rad: float, chi_rate_rad_s: float, gamma_rate_rad_s: float
-) -> MavMessage:
-    return mavlink.MAVLink_attitude_message(
+) -> tuple[int, float, float, float, float, float, float]:
+    """ATTITUDE's fields in declared order (for ``MavCodec.encode_fields``)."""
+    return (
         time_ms,
         0.0,
         gamma_rad,
@@ -83,6 +85,24 @@ def attitude_message(
         gamma_rate_rad_s,
         chi_rate_rad_s * math.cos(gamma_rad),
     )
+
+
+def local_position_ned_message(
+    time_ms: int,
+    pos_ned_m: tuple[float, float, float],
+    speed_m_s: float,
+    chi_rad: float,
+    gamma_rad: float,
+) -> MavMessage:
+    fields = local_position_ned_fields(time_ms, pos_ned_m, speed_m_s, chi_rad, gamma_rad)
+    return mavlink.MAVLink_local_position_ned_message(*fields)
+
+
+def attitude_message(
+    time_ms: int, chi_rad: float, gamma_rad: float, chi_rate_rad_s: float, gamma_rate_rad_s: float
+) -> MavMessage:
+    fields = attitude_fields(time_ms, chi_rad, gamma_rad, chi_rate_rad_s, gamma_rate_rad_s)
+    return mavlink.MAVLink_attitude_message(*fields)
 
 
 def own_state(local_position: MavMessage, attitude: MavMessage) -> OwnState:

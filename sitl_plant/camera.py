@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl_plant.config import CameraConfig
-from sitl_plant.dynamics import FloatArray
+from sitl_plant.dynamics import NUMPY_ABOVE_UAVS, FloatArray
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,10 +71,10 @@ def true_bearings(states: FloatArray) -> tuple[FloatArray, FloatArray, FloatArra
     return rng, np.arctan2(body[..., 1], body[..., 0]), np.arctan2(-body[..., 2], horizontal)
 
 
-def camera_frame(
-    states: FloatArray, camera: CameraConfig, rng: np.random.Generator
-) -> tuple[list[Detection], FrameCounts]:
-    """Detections of one frame of every UAV's camera, observers in index order."""
+def visible_pairs_array(
+    states: FloatArray, camera: CameraConfig
+) -> tuple[list[tuple[int, int, float, float, float]], int, int]:
+    """Pairs in range and field of view (true bearings), outside-FOV and outside-range counts."""
     n = len(states)
     ranges, azimuths, elevations = true_bearings(states)
     others = ~np.eye(n, dtype=bool)
@@ -82,32 +82,76 @@ def camera_frame(
     in_fov = (np.abs(azimuths) <= math.radians(camera.fov_azimuth_half_deg)) & (
         np.abs(elevations) <= math.radians(camera.fov_elevation_half_deg)
     )
-    visible = in_range & in_fov
-    observers, detected = np.nonzero(visible)
-    kept = np.ones(len(observers), dtype=bool)
-    if camera.dropout_probability > 0.0:
-        kept = rng.random(len(observers)) >= camera.dropout_probability
-    observers, detected = observers[kept], detected[kept]
-    noise = rng.standard_normal((len(observers), 3))
-    r = np.maximum(ranges[observers, detected] + camera.range_sigma_m * noise[:, 0], 0.0)
-    az = azimuths[observers, detected] + camera.angle_sigma_rad * noise[:, 1]
-    az = np.mod(az + np.pi, 2 * np.pi) - np.pi
-    az[az == -np.pi] = np.pi
-    el = np.clip(
-        elevations[observers, detected] + camera.angle_sigma_rad * noise[:, 2],
-        -np.pi / 2,
-        np.pi / 2,
-    )
-    detections = [
-        Detection(i, j, ri, ai, ei)
-        for i, j, ri, ai, ei in zip(
-            observers.tolist(), detected.tolist(), r.tolist(), az.tolist(), el.tolist(), strict=True
+    observers, detected = np.nonzero(in_range & in_fov)
+    pairs = list(
+        zip(
+            observers.tolist(),
+            detected.tolist(),
+            ranges[observers, detected].tolist(),
+            azimuths[observers, detected].tolist(),
+            elevations[observers, detected].tolist(),
+            strict=True,
         )
-    ]
-    counts = FrameCounts(
-        detected=len(detections),
-        outside_fov=int(np.count_nonzero(in_range & ~in_fov)),
-        outside_range=int(np.count_nonzero(others & ~in_range)),
-        dropped=int(np.count_nonzero(~kept)),
     )
+    outside_fov = int(np.count_nonzero(in_range & ~in_fov))
+    return pairs, outside_fov, int(np.count_nonzero(others & ~in_range))
+
+
+def visible_pairs_python(
+    states: FloatArray, camera: CameraConfig
+) -> tuple[list[tuple[int, int, float, float, float]], int, int]:
+    """``visible_pairs_array`` in plain Python: faster for a few UAVs."""
+    rows = states.tolist()
+    r_min, r_max = camera.range_min_m, camera.range_max_m
+    az_half = math.radians(camera.fov_azimuth_half_deg)
+    el_half = math.radians(camera.fov_elevation_half_deg)
+    pairs = []
+    outside_fov = outside_range = 0
+    hypot, atan2, cos, sin = math.hypot, math.atan2, math.cos, math.sin
+    for i, (xi, yi, zi, _v, chi, g) in enumerate(rows):
+        cc, sc, cg, sg = cos(chi), sin(chi), cos(g), sin(g)
+        for j, row in enumerate(rows):
+            if j == i:
+                continue
+            dx, dy, dz = row[0] - xi, row[1] - yi, row[2] - zi
+            bx = dx * cg * cc + dy * cg * sc - dz * sg
+            by = -dx * sc + dy * cc
+            bz = dx * sg * cc + dy * sg * sc + dz * cg
+            horizontal = hypot(bx, by)
+            r = hypot(horizontal, bz)
+            if not r_min <= r <= r_max:
+                outside_range += 1
+                continue
+            az, el = atan2(by, bx), atan2(-bz, horizontal)
+            if abs(az) <= az_half and abs(el) <= el_half:
+                pairs.append((i, j, r, az, el))
+            else:
+                outside_fov += 1
+    return pairs, outside_fov, outside_range
+
+
+def camera_frame(
+    states: FloatArray, camera: CameraConfig, rng: np.random.Generator
+) -> tuple[list[Detection], FrameCounts]:
+    """Detections of one frame of every UAV's camera, observers in index order."""
+    geometry = visible_pairs_array if len(states) > NUMPY_ABOVE_UAVS else visible_pairs_python
+    pairs, outside_fov, outside_range = geometry(states, camera)
+    dropped = 0
+    if camera.dropout_probability > 0.0 and pairs:
+        draws = rng.random(len(pairs)).tolist()
+        kept = [p for p, u in zip(pairs, draws, strict=True) if u >= camera.dropout_probability]
+        dropped = len(pairs) - len(kept)
+        pairs = kept
+    noise = rng.standard_normal(3 * len(pairs)).tolist()
+    s_r, s_a = camera.range_sigma_m, camera.angle_sigma_rad
+    half_pi, pi, tau = math.pi / 2, math.pi, math.tau
+    detections = []
+    for k, (i, j, r, az, el) in enumerate(pairs):
+        a = az + s_a * noise[3 * k + 1]
+        if not -pi < a <= pi:
+            a = math.remainder(a, tau)
+            a = pi if a == -pi else a
+        e = min(half_pi, max(-half_pi, el + s_a * noise[3 * k + 2]))
+        detections.append(Detection(i, j, max(0.0, r + s_r * noise[3 * k]), a, e))
+    counts = FrameCounts(len(detections), outside_fov, outside_range, dropped)
     return detections, counts

@@ -40,8 +40,7 @@ from mavlink_dialect.ports import (
     CAMERA_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
 )
-from mavlink_dialect.telemetry import time_boot_ms
-from sitl_plant import telemetry_messages
+from mavlink_dialect.telemetry import attitude_fields, local_position_ned_fields, time_boot_ms
 from sitl_plant.camera import camera_frame
 from sitl_plant.config import PlantConfig
 from sitl_plant.dynamics import rk4_step
@@ -51,6 +50,9 @@ from sitl_plant.telemetry_messages import Kinematics
 from sitl_plant.vehicle import Vehicle
 
 _STAMP = struct.Struct(">Q")
+MSG_ID_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
+MSG_ID_CAMERA_RELATIVE_BEARING = mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING
 TRUTH_COLUMNS = (
     "t_s",
     "sysid",
@@ -119,6 +121,8 @@ class PlantCore:
         self.tlog: list[bytes] = []
         self.truth_rows: list[tuple[Any, ...]] = []
         self._kinematics = self._compute_kinematics()
+        self._stamp_step = -1
+        self._stamp_bytes = b""
         self.started = False
 
     def start(self) -> None:
@@ -140,7 +144,11 @@ class PlantCore:
 
     @property
     def _stamp(self) -> bytes:
-        return _STAMP.pack(round(self.time_s * 1e6))
+        """tlog stamp of the current step (cached: many frames share it)."""
+        if self._stamp_step != self.step_index:
+            self._stamp_step = self.step_index
+            self._stamp_bytes = _STAMP.pack(round(self.time_s * 1e6))
+        return self._stamp_bytes
 
     def _compute_kinematics(self) -> list[Kinematics]:
         t = self.time_s
@@ -322,8 +330,13 @@ class PlantCore:
     def _emit_link_telemetry(self, vehicle: Vehicle, k: Kinematics) -> None:
         codec = self.link_codecs[vehicle.index]
         messages = vehicle.telemetry(Link.COMPANION, self.step_index, k, self.boot_unix_us)
-        messages += (telemetry_messages.local_position_ned(k), telemetry_messages.attitude(k))
-        self._send(Channel.LINK, vehicle.index, [codec.encode(m) for m in messages])
+        frames = [codec.encode(m) for m in messages]
+        ms = k.time_boot_ms
+        position = local_position_ned_fields(ms, k.pos_ned_m, k.speed_m_s, k.chi_rad, k.gamma_rad)
+        attitude = attitude_fields(ms, k.chi_rad, k.gamma_rad, k.chi_rate_rad_s, k.gamma_rate_rad_s)
+        frames.append(codec.encode_fields(MSG_ID_LOCAL_POSITION_NED, *position))
+        frames.append(codec.encode_fields(MSG_ID_ATTITUDE, *attitude))
+        self._send(Channel.LINK, vehicle.index, frames)
 
     def _camera_due(self) -> bool:
         rate = self.config.camera.rate_hz * self.dt_s
@@ -343,21 +356,22 @@ class PlantCore:
         self.counters["camera_dropped"] += counts.dropped
         time_usec = round(image_time_s * 1e6)
         frames: dict[int, list[bytes]] = {}
+        detected_flag = mavlink.FORMATION_CAMERA_FLAGS_DETECTED
         for d in detections:
-            observer = self.vehicles[d.observer]
-            msg = mavlink.MAVLink_camera_relative_bearing_message(
+            frame = self.camera_codecs[d.observer].encode_fields(
+                MSG_ID_CAMERA_RELATIVE_BEARING,
                 time_usec,
                 self.frame_index,
-                observer.sysid,
+                self.vehicles[d.observer].sysid,
                 self.vehicles[d.detected].sysid,
                 d.range_m,
                 d.azimuth_rad,
                 d.elevation_rad,
                 camera.range_sigma_m,
                 camera.angle_sigma_rad,
-                mavlink.FORMATION_CAMERA_FLAGS_DETECTED,
+                detected_flag,
             )
-            frames.setdefault(d.observer, []).append(self.camera_codecs[d.observer].encode(msg))
+            frames.setdefault(d.observer, []).append(frame)
         for index, observer_frames in frames.items():
             self._send(Channel.CAMERA, index, observer_frames)
         self.frame_index += 1

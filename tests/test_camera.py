@@ -7,7 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant.camera import camera_frame, true_bearings
+from sitl_plant.camera import (
+    camera_frame,
+    true_bearings,
+    visible_pairs_array,
+    visible_pairs_python,
+)
 from sitl_plant.config import CameraConfig
 from sitl_plant.history import StateHistory
 
@@ -140,3 +145,23 @@ def test_history_interpolates_between_steps_and_holds_before_the_start() -> None
     assert history.at(-0.004)[0, 0] == 0.0
     with pytest.raises(ValueError, match="after the last step"):
         history.at(0.02)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_plain_python_and_numpy_geometry_agree(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 12))
+    states = np.column_stack(
+        [
+            rng.uniform(-6, 6, (n, 3)),
+            rng.uniform(0, 3, n),
+            rng.uniform(-4, 4, n),
+            rng.uniform(-1, 1, n),
+        ]
+    )
+    camera = CameraConfig(fov_azimuth_half_deg=70.0, fov_elevation_half_deg=40.0, range_max_m=7.0)
+    py_pairs, py_fov, py_range = visible_pairs_python(states, camera)
+    np_pairs, np_fov, np_range = visible_pairs_array(states, camera)
+    assert (py_fov, py_range) == (np_fov, np_range)
+    assert [p[:2] for p in py_pairs] == [p[:2] for p in np_pairs]
+    assert np.allclose([p[2:] for p in py_pairs], [p[2:] for p in np_pairs], atol=1e-12)

@@ -524,3 +524,22 @@ def test_stamping_with_arrival_time_biases_the_estimate(with_image_time: Trial) 
     # but the estimate is off.
     assert late.nis[:, WARM_UP:].mean() == pytest.approx(3.0, rel=0.05)
     assert biased > 1.5 * high
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_the_cheaper_update_is_filterpys_update(seed: int) -> None:
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from companion.estimator import _ExtendedKalmanFilter
+
+    rng = np.random.default_rng(seed)
+    ours, theirs = _ExtendedKalmanFilter(dim_x=6, dim_z=3), ExtendedKalmanFilter(dim_x=6, dim_z=3)
+    a = rng.normal(size=(6, 6))
+    x, p = rng.normal(size=(6, 1)), a @ a.T + np.eye(6)
+    h, hx = rng.normal(size=(3, 6)), rng.normal(size=(3, 1))
+    r, z = np.diag(rng.uniform(0.01, 1, 3)), rng.normal(size=(3, 1))
+    for f in (ours, theirs):
+        f.x, f.P, f.R = x.copy(), p.copy(), r.copy()
+        f.update(z, lambda _x: h, lambda _x: hx)
+    for name in ("x", "P", "S", "SI", "K", "y", "z", "x_post", "P_post"):
+        assert np.allclose(getattr(ours, name), getattr(theirs, name), rtol=1e-10, atol=1e-12), name
