@@ -8,10 +8,9 @@ lockstep runs, and the companions' latency from a reference camera packet's
 arrival to the departure of the setpoint computed with it, and their solve
 time (percentiles over all companions).
 
-``--uavs N`` adds a generated scenario of N UAVs: a leader on case 1's path
-and followers in a binary tree (UAV i follows UAV i // 2, offsets
-(-2, +-2, 0) m); cameras see 4 m around so that each UAV detects a few
-neighbours, as a real camera would; ports start at 20000.
+``--uavs N`` adds a generated scenario of N UAVs (``generated_scenario``): a
+grid behind a leader on case 1's path, cameras that see each UAV's few grid
+neighbours, ports from 20000.
 """
 
 from __future__ import annotations
@@ -52,33 +51,38 @@ class BenchResult:
 
 
 def generated_scenario(n: int, duration_s: float) -> dict[str, Any]:
-    """N UAVs: case 1's leader and a binary tree of followers."""
-    data = load_mapping(CONFIGS / "case1.yaml")
-    data = copy.deepcopy(data)
-    vehicles: list[dict[str, Any]] = [
-        {"sysid": 1, "role": "leader", "initial": {"pos_ned_m": (2.0, -2.0, 0.0), "chi_deg": 60.0}}
-    ]
-    for i in range(2, n + 1):
-        side = 2.0 if i % 2 == 0 else -2.0
-        parent = i // 2
-        depth = int(math.log2(i))
-        vehicles.append(
-            {
-                "sysid": i,
-                "reference_sysid": parent,
-                "offset_ned_m": (-2.0, side, 0.0),
-                "initial": {
-                    "pos_ned_m": (-2.0 * depth, side * depth + 0.1 * i, 0.0),
-                    "chi_deg": 60.0,
-                },
-            }
-        )
+    """N UAVs in a grid 2 m apart behind case 1's leader, each following its neighbour.
+
+    Columns of ``ceil(sqrt(n))``: the front row is an echelon (each follows the
+    one to its left, 2 m east of it), every other UAV follows the one ahead of
+    it (2 m north of it). They start in their slots. Cameras see 2.5 m all
+    around, so each UAV detects its two to four grid neighbours.
+    """
+    data = copy.deepcopy(load_mapping(CONFIGS / "case1.yaml"))
+    columns = math.ceil(math.sqrt(n))
+    origin = (2.0, -2.0, 0.0)
+    vehicles: list[dict[str, Any]] = []
+    for k in range(n):
+        row, column = divmod(k, columns)
+        pos = (origin[0] - 2.0 * row, origin[1] + 2.0 * column, origin[2])
+        entry: dict[str, Any] = {
+            "sysid": k + 1,
+            "initial": {"pos_ned_m": pos, "chi_deg": 60.0},
+        }
+        if k == 0:
+            entry["role"] = "leader"
+        elif row == 0:
+            entry.update(reference_sysid=k, offset_ned_m=(0.0, 2.0, 0.0))
+        else:
+            entry.update(reference_sysid=k + 1 - columns, offset_ned_m=(-2.0, 0.0, 0.0))
+        vehicles.append(entry)
     data.update(
-        name=f"bench{n}",
+        name=f"grid{n}",
         duration_s=duration_s,
         vehicles=tuple(vehicles),
-        camera={**dict(data.get("camera", {})), "range_max_m": 4.0},
+        camera={**dict(data.get("camera", {})), "range_max_m": 2.5},
         network={"link_base_port": 20000, "camera_base_port": 21000},
+        lockstep={"startup_timeout_s": 30.0 + 2.0 * n},  # every companion imports scipy
     )
     return data
 
@@ -208,7 +212,7 @@ def run_bench(
             data["duration_s"] = duration_s
         cases.append((str(data["name"]), data))
     for n in uavs:
-        cases.append((f"bench{n}", generated_scenario(n, duration_s or 10.0)))
+        cases.append((f"grid{n}", generated_scenario(n, duration_s or 10.0)))
     for label, data in cases:
         results.append(bench_processes(label, data, out, lockstep=True))
         results.append(bench_in_memory(label, data))

@@ -33,8 +33,8 @@ from formation.scenario import Scenario
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import Address
 
-STARTUP_GRACE_S = 60.0
-"""Wall time a run may take beyond its simulated duration before it is stopped (lockstep)."""
+STALL_S = 60.0
+"""A plant that reports no progress for this long (after its start-up wait) has hung."""
 
 
 @dataclass(frozen=True)
@@ -144,7 +144,6 @@ def run_formation(
     )
     if gcs is not None:
         print(f"  ground station link: udpout:{gcs.host}:{gcs.port}", file=terminal)
-    started = time.monotonic()
     plant = Child("plant", plant_args, run_dir, capture_stdout=True)
     companions = [
         Child(
@@ -169,7 +168,9 @@ def run_formation(
     progress = Progress(terminal, scenario.duration_s)
     failure = ""
     interrupted = False
-    limit_s = scenario.duration_s + STARTUP_GRACE_S if lockstep else scenario.duration_s * 3 + 60
+    # A lockstep run takes as long as it takes; only a plant that stops progressing
+    # is stopped. Before its first progress line it may wait for its companions.
+    deadline = time.monotonic() + scenario.lockstep.startup_timeout_s + STALL_S
     with _interrupts() as signals:
         try:
             while plant.poll() is None:
@@ -181,12 +182,13 @@ def run_formation(
                     line = plant.stdout.readline()
                     if line.startswith("progress"):
                         progress.update(line)
+                        deadline = time.monotonic() + STALL_S
                 dead = [c for c in companions if c.poll() is not None]
                 if dead:
                     failure = f"{dead[0].name} exited with {dead[0].poll()}: {dead[0].log_tail()}"
                     break
-                if time.monotonic() - started > limit_s:
-                    failure = f"the run took longer than {limit_s:g} s of wall time"
+                if time.monotonic() > deadline:
+                    failure = f"the plant reported no progress for {STALL_S:g} s"
                     break
         finally:
             stop_all([plant, *companions])
