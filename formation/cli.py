@@ -59,13 +59,15 @@ def _add_parent_pid(parser: argparse.ArgumentParser) -> None:
 
 
 def cmd_plant(args: argparse.Namespace) -> int:
-    from formation.scenario import load_scenario, plant_config
+    from formation.run import prepare
+    from formation.scenario import plant_config
     from sitl_plant.runner import PlantRunner, PlantStartError
 
-    scenario = load_scenario(Path(args.scenario), _overrides(args))
+    out_arg = Path(args.out) if args.out else None
+    # The run directory gets the scenario as flown (overrides applied): `report` reads it.
+    scenario, out, _ = prepare(Path(args.scenario), _overrides(args), out_arg, suffix="plant")
     gcs = parse_udpout(args.gcs) if args.gcs else None
     config = plant_config(scenario, gcs)
-    out = Path(args.out) if args.out else Path("runs") / f"{scenario.name}-plant"
     runner = PlantRunner(
         config,
         out,
@@ -182,6 +184,13 @@ def format_bounds(b: Any) -> str:
     return "\n".join(lines)
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from formation.run import report
+
+    report(Path(args.run_dir))
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from formation.bench import run_bench
 
@@ -249,6 +258,10 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a scenario and check its path's input bounds")
     check.add_argument("scenario", metavar="SCENARIO")
     check.set_defaults(func=cmd_check)
+
+    rep = sub.add_parser("report", help="metrics.json and plots of a run directory")
+    rep.add_argument("run_dir", metavar="DIR")
+    rep.set_defaults(func=cmd_report)
 
     bench = sub.add_parser("bench", help="measure speed and latency (figures, not a test)")
     bench.add_argument(

@@ -27,9 +27,9 @@ from typing import Any, TextIO
 
 import yaml
 
-from formation.config_loading import load_mapping, validate
+from formation.config_loading import ConfigError, validate
 from formation.processes import FORMATION, Child, stop_all
-from formation.scenario import Scenario
+from formation.scenario import Scenario, load_scenario_mapping
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import Address
 
@@ -52,13 +52,13 @@ def default_run_dir(name: str, now: dt.datetime | None = None) -> Path:
 
 
 def prepare(
-    scenario_path: Path, overrides: dict[str, Any], out: Path | None
+    scenario_path: Path, overrides: dict[str, Any], out: Path | None, suffix: str | None = None
 ) -> tuple[Scenario, Path, Path]:
     """Validate, pick the run directory, and write the scenario that will run into it."""
-    data = load_mapping(scenario_path)
+    data = load_scenario_mapping(scenario_path)
     data.update(overrides)
     scenario = validate(Scenario, data, str(scenario_path))
-    run_dir = out or default_run_dir(scenario.name)
+    run_dir = out or default_run_dir(f"{scenario.name}-{suffix}" if suffix else scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     resolved = run_dir / "scenario.yaml"
     resolved.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
@@ -241,6 +241,19 @@ def _results(
     if plots:
         made = make_all_plots(run_dir, scenario, truth, statuses)
         print("plots: " + ", ".join(p.name for p in made), file=terminal)
+    return metrics
+
+
+def report(run_dir: Path, terminal: TextIO = sys.stdout, plots: bool = True) -> dict[str, Any]:
+    """Metrics and plots of a run directory written by ``formation plant`` or ``run``."""
+    from formation.scenario import load_scenario
+
+    scenario = load_scenario(run_dir / "scenario.yaml")
+    counters = _json(run_dir / "counters.json") or {}
+    lockstep = counters.get("runner", {}).get("mode", "lockstep") == "lockstep"
+    metrics = _results(scenario, run_dir, lockstep, terminal, plots)
+    if metrics is None:
+        raise ConfigError(f"{run_dir}: no truth.csv: not a run directory")
     return metrics
 
 

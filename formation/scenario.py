@@ -62,13 +62,17 @@ class VehicleEntry(Model):
     """Overrides ``network.link_base_port + index``."""
     camera_port: Port | None = None
     """Overrides ``network.camera_base_port + index``."""
+    camera_host: str | None = None
+    """Overrides ``network.companion_host``: where this UAV's companion listens for its
+    camera (e.g. its container's name in docker compose)."""
 
 
 class NetworkConfig(Model):
     host: str = ports.DEFAULT_HOST
     """Where the plant binds the companion links."""
     companion_host: str = ports.DEFAULT_HOST
-    """Where the companions listen for camera packets."""
+    """Where the companions listen for camera packets; ``{sysid}`` in it is replaced by
+    each UAV's system id (``companion-{sysid}`` names docker compose services)."""
     link_base_port: Port = ports.LINK_BASE_PORT
     camera_base_port: Port = ports.CAMERA_BASE_PORT
 
@@ -128,7 +132,7 @@ class Scenario(Model):
         for i in range(len(self.vehicles)):
             for name, host, port in (
                 ("link", self.network.host, self.link_port(i)),
-                ("camera", self.network.companion_host, self.camera_port(i)),
+                ("camera", self.camera_host(i), self.camera_port(i)),
             ):
                 if port > 65535:
                     raise ValueError(f"vehicles[{i}]: {name} port {port} is beyond 65535")
@@ -149,6 +153,10 @@ class Scenario(Model):
             if v.sysid == sysid:
                 return i
         raise KeyError(sysid)
+
+    def camera_host(self, index: int) -> str:
+        v = self.vehicles[index]
+        return v.camera_host or self.network.companion_host.replace("{sysid}", str(v.sysid))
 
     def limits(self, index: int) -> VehicleLimits:
         return self.vehicles[index].limits or self.vehicle_defaults.limits
@@ -183,9 +191,37 @@ def _check_no_cycles(vehicles: tuple[VehicleEntry, ...]) -> None:
             current = reference[current]
 
 
+def load_scenario_mapping(path: Path, _seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """A scenario file's mapping, with its ``base:`` file (relative to it) merged under it.
+
+    Mappings merge key by key, recursively; anything else -- lists included --
+    replaces the base's value.
+    """
+    data = load_mapping(path)
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: base: expected a file name")
+    base_path = (path.parent / base).resolve()
+    if base_path in _seen:
+        raise ConfigError(f"{path}: base: {base} includes itself")
+    return _merged(load_scenario_mapping(base_path, (*_seen, path.resolve())), data)
+
+
+def _merged(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
 def load_scenario(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario file; ``overrides`` replace top-level keys first."""
-    data = load_mapping(path)
+    data = load_scenario_mapping(path)
     data.update(overrides or {})
     return validate(Scenario, data, str(path))
 
@@ -210,9 +246,7 @@ def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
                 cruise_speed_m_s=limits.cruise_speed_m_s,
                 setpoint_timeout_s=defaults.setpoint_timeout_s,
                 link=Address(host=scenario.network.host, port=scenario.link_port(i)),
-                camera_to=Address(
-                    host=scenario.network.companion_host, port=scenario.camera_port(i)
-                ),
+                camera_to=Address(host=scenario.camera_host(i), port=scenario.camera_port(i)),
                 expects_companion=v.companion,
             )
         )
@@ -253,7 +287,7 @@ def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> Companio
         network=CompanionNetwork(
             autopilot=Address(host=scenario.network.host, port=scenario.link_port(index)),
             camera_listen=Address(
-                host=scenario.network.companion_host, port=scenario.camera_port(index)
+                host=scenario.camera_host(index), port=scenario.camera_port(index)
             ),
         ),
     )

@@ -112,7 +112,9 @@ class PlantRunner:
         """Asked about once per step with the wall time: True stops the run (e.g. orphaned)."""
         self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6))
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
-        self.camera_to = [_resolve(v.camera_to) for v in config.vehicles]
+        self.camera_to: list[tuple[str, int]] = []
+        """Resolved once the companions are heard: in docker compose a companion's
+        name resolves only once its container runs."""
         self.gcs_to = _resolve(config.gcs) if config.gcs else None
         self.counters = {"send_errors": 0, "receive_errors": 0}
 
@@ -173,6 +175,7 @@ class PlantRunner:
         self._wait_for_companions(pump, signals)
         if signals:
             return 0
+        self.camera_to = [_resolve(v.camera_to) for v in self.config.vehicles]
         core.start()
         self._send_all(sockets)
         self.wall_start_s = self.monotonic()
