@@ -20,9 +20,10 @@ When does it control?
   repeats exactly.
 * Real time: a setpoint goes out at once when a camera packet of the
   reference has been used, and otherwise every control period (the stream an
-  autopilot's offboard mode needs). Steps closer than half a period to the
-  previous one only update the estimator, so the differentiators see a
-  steady step. The control time is the vehicle's: the last telemetry stamp
+  autopilot's offboard mode needs); while frames come, they drive the steps
+  and the timer stands back half a period. Frames closer than half a period
+  to the previous step only update the estimator, so the differentiators
+  see a steady step. The control time is the vehicle's: the last telemetry stamp
   plus the time since it arrived.
 
 The reference's state: before it is ever seen the UAV flies level at cruise
@@ -145,6 +146,7 @@ class CompanionCore:
         pose at their image time is interpolated, not extrapolated."""
         self._telemetry_now_s: float | None = None
         self._last_control_now_s: float | None = None
+        self._last_frame_now_s: float | None = None
         self._next_heartbeat_s = 0.0
         """Runner's clock: heartbeats before telemetry, and all of them in real time."""
         self._next_vehicle_heartbeat_s = 0.0
@@ -165,8 +167,19 @@ class CompanionCore:
             return None  # everything runs on telemetry
         due = [self._next_heartbeat_s]
         if not self.lockstep and self._last_control_now_s is not None:
-            due.append(self._last_control_now_s + self.period_s)
+            due.append(self._control_due_s())
         return min(due)
+
+    def _control_due_s(self) -> float:
+        """The timer's next step: a period after the last step, and while frames come,
+        half a period after the next expected frame -- so frames drive the steps (a
+        timer that fired just before each frame would otherwise keep the steps in its
+        own phase), and the timer keeps the stream alive only when they stop."""
+        assert self._last_control_now_s is not None
+        due = self._last_control_now_s + self.period_s
+        if self._last_frame_now_s is not None:
+            due = max(due, self._last_frame_now_s + 1.5 * self.period_s)
+        return due
 
     def handle_timer(self, now_s: float) -> None:
         clocked = self.own.latest is None or not self.lockstep
@@ -175,8 +188,7 @@ class CompanionCore:
             self.outgoing.append(self.link.encode(_heartbeat()))
         if self.lockstep or self.own.latest is None:
             return
-        last = self._last_control_now_s
-        if last is None or now_s - last >= self.period_s - 1e-6:
+        if self._last_control_now_s is None or now_s >= self._control_due_s() - 1e-6:
             self._control_now(now_s)
 
     # -- input --------------------------------------------------------------------
@@ -239,6 +251,7 @@ class CompanionCore:
             else:
                 used |= self._measure(msg)
         if used and not self.lockstep and self.own.latest is not None:
+            self._last_frame_now_s = now_s
             last = self._last_control_now_s
             if last is None or now_s - last >= 0.5 * self.period_s:
                 self._control_now(now_s)

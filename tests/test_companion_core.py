@@ -243,3 +243,21 @@ def test_real_time_sends_at_once_on_a_camera_frame_and_streams_at_the_control_ra
     assert count == pytest.approx(2 + (100.1 - 100.006) / DT, abs=1.5)
     stamps = [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")]
     assert stamps == sorted(stamps)  # vehicle time advances with the runner's clock
+
+
+def test_real_time_frames_drive_the_steps_even_when_they_come_just_after_the_timer() -> None:
+    core = CompanionCore(follower(lockstep=False))
+    ap = Autopilot(core)
+    ap.telemetry(0.0, now=100.0)  # a first step at 100.000
+    frames = [100.0 + 0.0102 * (k + 1) for k in range(50)]  # each a little late for the timer
+    triggered = 0
+    for k, arrival in enumerate(frames):
+        while (due := core.next_timer_s()) is not None and due < arrival:
+            core.handle_timer(due)
+            ap.collect()
+        before = len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED"))
+        ap.telemetry(0.0102 * (k + 1), now=arrival - 0.0001)
+        ap.frame(0.0102 * (k + 1), now=arrival)
+        triggered += len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) > before
+    # The first frame comes just after a timer step; from the second on, frames drive.
+    assert triggered >= len(frames) - 1
