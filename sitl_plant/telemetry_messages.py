@@ -228,7 +228,7 @@ def position_target_local_ned(k: Kinematics, setpoint: AccelSetpoint | None) -> 
 
 
 def statustext(severity: int, text: str) -> MavMessage:
-    return mavlink.MAVLink_statustext_message(severity, text.encode("ascii")[:50])
+    return mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50])
 
 
 def command_ack(command: int, result: int, target_system: int, target_component: int) -> MavMessage:

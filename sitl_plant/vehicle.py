@@ -218,7 +218,11 @@ class Vehicle:
     def _command_result(
         self, cmd: int, params: tuple[float, float, float, float], link: Link, k: Kinematics
     ) -> tuple[int, MavMessage | None]:
-        """The command's MAV_RESULT and the message it asks for, if any."""
+        """The command's MAV_RESULT and the message it asks for, if any.
+
+        Parameters come from a peer: a NaN or infinity is a value no command
+        takes (``_whole`` gives -1 for it), never an exception.
+        """
         p1, p2, p3, _ = params
         accepted, unsupported = (
             int(mavlink.MAV_RESULT_ACCEPTED),
@@ -228,24 +232,25 @@ class Vehicle:
             if p1 == 1:
                 return self._event(Event.ARM, k), None
             if p1 == 0:
-                forced = round(p2) == FORCE_DISARM_MAGIC
+                forced = _whole(p2) == FORCE_DISARM_MAGIC
                 return self._event(Event.FORCE_DISARM if forced else Event.DISARM, k), None
             return int(mavlink.MAV_RESULT_DENIED), None
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
-            event = flight_modes.event_for_mode(round(p2))
-            custom = int(p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            event = flight_modes.event_for_mode(_whole(p2))
+            custom = _whole(p1) > 0 and _whole(p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if event is None or not custom or not math.isclose(p3, 0.0):
                 return unsupported, None
             return self._event(event, k), None
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            fixed = link is Link.COMPANION and STREAM_NAMES.get(round(p1)) in (
+            fixed = link is Link.COMPANION and STREAM_NAMES.get(_whole(p1)) in (
                 EVERY_STEP_ON_COMPANION_LINK
             )
-            if not fixed and self.streams[link].set_interval(round(p1), p2):
+            valid = math.isfinite(p2)
+            if valid and not fixed and self.streams[link].set_interval(_whole(p1), p2):
                 return accepted, None
             return int(mavlink.MAV_RESULT_DENIED), None
         if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
-            message = self.requested_message(round(p1), k)
+            message = self.requested_message(_whole(p1), k)
             return (accepted, message) if message is not None else (unsupported, None)
         if cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return accepted, services.autopilot_version(self.sysid)
@@ -297,3 +302,8 @@ class Vehicle:
         if name == "home_position":
             return tm.home_position(k, self.home)
         raise KeyError(name)
+
+
+def _whole(value: float) -> int:
+    """A command parameter as a whole number; -1 for NaN and infinities."""
+    return round(value) if math.isfinite(value) else -1
