@@ -8,6 +8,7 @@ command with one line on stderr and exit status 2, before anything starts.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -191,6 +192,19 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_tlog(args: argparse.Namespace) -> int:
+    from formation.tlog_dump import dump_lines
+
+    path = Path(args.path)
+    types = [t.strip() for t in args.types.split(",")] if args.types else None
+    try:
+        for line in dump_lines(path / "telemetry.tlog" if path.is_dir() else path, types):
+            print(line)
+    except BrokenPipeError:  # `| head` closed the pipe: stop quietly (Python's own advice)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from formation.bench import run_bench
 
@@ -262,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="metrics.json and plots of a run directory")
     rep.add_argument("run_dir", metavar="DIR")
     rep.set_defaults(func=cmd_report)
+
+    tlog = sub.add_parser("tlog", help="a run's MAVLink log as text, formation dialect included")
+    tlog.add_argument("path", metavar="DIR|FILE", help="a run directory or a .tlog")
+    tlog.add_argument("--types", metavar="A,B", help="only these message types")
+    tlog.set_defaults(func=cmd_tlog)
 
     bench = sub.add_parser("bench", help="measure speed and latency (figures, not a test)")
     bench.add_argument(

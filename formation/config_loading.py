@@ -58,15 +58,29 @@ def key_path(loc: tuple[int | str, ...]) -> str:
     return out
 
 
-def validate(model: type[M], data: dict[str, Any], source: str) -> M:
-    """Validate ``data`` as ``model`` or raise a one-line ``ConfigError``."""
+CLEARER = {"extra_forbidden": "unknown key", "missing": "missing (required)"}
+"""pydantic messages that say less than they could, by error type."""
+
+
+def validate(
+    model: type[M], data: dict[str, Any], source: str, given: dict[str, str] | None = None
+) -> M:
+    """Validate ``data`` as ``model`` or raise a one-line ``ConfigError``.
+
+    ``given`` names where top-level keys came from when not from ``source``
+    (``{"duration_s": "--duration"}``), so the message blames the right place.
+    """
     try:
         return model.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        message = str(first["msg"]).removeprefix("Value error, ")
-        where = key_path(tuple(first["loc"]))
+        message = CLEARER.get(first["type"], str(first["msg"]).removeprefix("Value error, "))
+        loc = tuple(first["loc"])
+        where = key_path(loc)
         more = len(exc.errors()) - 1
         suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
         location = f"{where}: " if where else ""
+        origin = (given or {}).get(str(loc[0])) if loc else None
+        if origin:
+            source = f"{origin} ({source})"
         raise ConfigError(f"{source}: {location}{message}{suffix}") from None

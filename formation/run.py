@@ -29,7 +29,7 @@ import yaml
 
 from formation.config_loading import ConfigError, validate
 from formation.processes import FORMATION, Child, stop_all
-from formation.scenario import Scenario, load_scenario_mapping
+from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import Address
 
@@ -57,7 +57,8 @@ def prepare(
     """Validate, pick the run directory, and write the scenario that will run into it."""
     data = load_scenario_mapping(scenario_path)
     data.update(overrides)
-    scenario = validate(Scenario, data, str(scenario_path))
+    given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides}
+    scenario = validate(Scenario, data, str(scenario_path), given)
     run_dir = out or default_run_dir(f"{scenario.name}-{suffix}" if suffix else scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     resolved = run_dir / "scenario.yaml"

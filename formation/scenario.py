@@ -219,11 +219,16 @@ def _merged(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+OVERRIDE_FLAGS = {"seed": "--seed", "duration_s": "--duration"}
+"""Top-level keys the command line may override, and the flags that do."""
+
+
 def load_scenario(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
     """Read and validate a scenario file; ``overrides`` replace top-level keys first."""
     data = load_scenario_mapping(path)
     data.update(overrides or {})
-    return validate(Scenario, data, str(path))
+    given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}
+    return validate(Scenario, data, str(path), given)
 
 
 def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:

@@ -118,7 +118,7 @@ def test_ctrl_c_stops_every_process_and_keeps_what_was_flown(tmp_path: Path) -> 
 
 
 BAD_INPUTS = [
-    ({"unknown_key": 1}, "unknown_key: Extra inputs are not permitted"),
+    ({"unknown_key": 1}, "unknown_key: unknown key"),
     ({"dt_s": "0.01"}, "dt_s: Input should be a valid number"),
     ({"dt_s": -0.01}, "dt_s: Input should be greater than 0"),
     ({"duration_s": float("nan")}, "duration_s: Input should be a finite number"),
@@ -189,6 +189,16 @@ def test_impossible_topologies_are_refused(
     assert result.returncode == 2
     assert message in result.stderr
     assert result.stderr.count("\n") == 1
+
+
+def test_a_bad_override_is_blamed_on_its_flag(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1"))
+    result = subprocess.run(
+        [*FORMATION, "run", str(path), "--duration", "-5"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert f"--duration ({path}): duration_s: Input should be greater than 0" in result.stderr
 
 
 @pytest.mark.parametrize(
