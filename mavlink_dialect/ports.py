@@ -22,14 +22,8 @@ from mavlink_dialect.generated import formation as mavlink
 AUTOPILOT_COMPONENT_ID = int(mavlink.MAV_COMP_ID_AUTOPILOT1)
 CAMERA_COMPONENT_ID = int(mavlink.MAV_COMP_ID_CAMERA)
 COMPANION_COMPONENT_ID = int(mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
-GCS_SYSTEM_ID = 255
 
 DEFAULT_HOST = "127.0.0.1"
 LINK_BASE_PORT = 14540
 CAMERA_BASE_PORT = 15540
 GCS_PORT = 14550
-
-
-def system_id(index: int) -> int:
-    """System id of the vehicle with 0-based ``index``."""
-    return index + 1

@@ -85,6 +85,7 @@ class Vehicle:
     ) -> None:
         self.index = index
         self.boot_unix_us = boot_unix_us
+        self.dt_s = plant.dt_s
         self.config = config
         self.sysid = config.sysid
         self.home = plant.home
@@ -249,6 +250,17 @@ class Vehicle:
             if valid and not fixed and self.streams[link].set_interval(_whole(p1), p2):
                 return accepted, None
             return int(mavlink.MAV_RESULT_DENIED), None
+        if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            msg_id = _whole(p1)
+            if msg_id not in STREAM_NAMES:
+                return unsupported, None
+            interval = self.streams[link].interval_us(msg_id)
+            if link is Link.COMPANION and STREAM_NAMES[msg_id] in EVERY_STEP_ON_COMPANION_LINK:
+                interval = round(self.dt_s * 1e6)
+            reply = mavlink.MAVLink_message_interval_message(
+                msg_id, -1 if interval is None else interval
+            )
+            return accepted, reply
         if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             message = self.requested_message(_whole(p1), k)
             return (accepted, message) if message is not None else (unsupported, None)

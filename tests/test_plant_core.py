@@ -248,6 +248,18 @@ def test_set_message_interval_changes_a_stream() -> None:
     assert len(h.of_type("GLOBAL_POSITION_INT")) == before
 
 
+def test_get_message_interval_reports_each_links_rate() -> None:
+    h = Harness(plant_config(gcs=True))
+    position = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    h.from_gcs(command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, position))
+    h.link(0, command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, position))
+    h.from_gcs(command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE))
+    replies = [(c, m.interval_us) for c, _, m in h.received if m.get_type() == "MESSAGE_INTERVAL"]
+    assert replies == [(Channel.GCS, 200_000), (Channel.LINK, 10_000)]  # 5 Hz; every step
+    results = [m.result for _, m in h.of_type("COMMAND_ACK")]
+    assert results == [0, 0, mavlink.MAV_RESULT_UNSUPPORTED]
+
+
 def test_lockstep_waits_for_answers_stamped_with_the_step() -> None:
     h = Harness(plant_config(n=2))
     assert h.core.lockstep_pending() == [0, 1]
