@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import queue
+import re
 import shutil
 import subprocess
 import sys
@@ -160,7 +161,21 @@ class MavProxy:
                 stream.close()
 
 
-def test_mavproxy_sees_every_vehicle_lists_parameters_and_changes_a_mode(
+POSITION = re.compile(r"GLOBAL_POSITION_INT \{time_boot_ms : (\d+), lat : (-?\d+), lon : (-?\d+)")
+
+
+def mavproxy_position(proxy: MavProxy, sysid: int) -> tuple[int, int, int]:
+    """(time_boot_ms, lat, lon) MAVProxy holds for ``sysid`` (`vehicle N`, `status`)."""
+    proxy.send(f"vehicle {sysid}")
+    proxy.expect(lambda line: f"Set vehicle {sysid}" in line, 20, f"vehicle {sysid} selected")
+    proxy.send("status GLOBAL_POSITION_INT")
+    line = proxy.expect(lambda line: POSITION.search(line) is not None, 20, "a position")
+    match = POSITION.search(line)
+    assert match is not None
+    return int(match[1]), int(match[2]), int(match[3])
+
+
+def test_mavproxy_sees_every_vehicle_move_lists_parameters_and_changes_a_mode(
     live: LiveRun, tmp_path: Path
 ) -> None:
     proxy = MavProxy(live.gcs_port, tmp_path / "mavproxy.log")
@@ -169,6 +184,12 @@ def test_mavproxy_sees_every_vehicle_lists_parameters_and_changes_a_mode(
             proxy.expect(
                 lambda line, s=sysid: f"Detected vehicle {s}:1 " in line, 60, f"vehicle {sysid}"
             )
+        for sysid in SYSIDS:
+            first = mavproxy_position(proxy, sysid)
+            deadline = time.monotonic() + 30
+            while (later := mavproxy_position(proxy, sysid))[0] < first[0] + 1000:
+                assert time.monotonic() < deadline, f"UAV {sysid}: no newer position"
+            assert later[1:] != first[1:], f"UAV {sysid} does not move"
         count = proxy.expect(
             lambda line: line.startswith("Received") and "parameters" in line, 60, "parameters"
         )
