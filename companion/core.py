@@ -67,6 +67,14 @@ from mavlink_dialect.telemetry import OwnState, time_boot_ms
 
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 MSG_ID_FORMATION_STATUS = mavlink.MAVLINK_MSG_ID_FORMATION_STATUS
+FUTURE_IMAGE_TOLERANCE_S = 1.0
+"""Camera images stamped later than the vehicle's time plus this are refused."""
+MAX_PENDING_FRAMES = 64
+"""Lockstep: camera packets kept for the coming telemetry step (older ones are dropped)."""
+TELEMETRY_STALE_S = 1.0
+"""Lockstep: without telemetry for this long the companion announces itself again."""
+REBOOT_BACKWARDS_MS = 1000
+"""A telemetry stamp this far behind the latest means the autopilot restarted."""
 TRACKING_TIMEOUT_S = 0.1
 """A reference not measured for longer than this is coasting."""
 HEARTBEAT_PERIOD_S = 1.0
@@ -121,8 +129,6 @@ class CompanionCore:
         self._solve_clock = solve_clock
         self.link = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
         self.camera = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
-        self.own = OwnStateTracker()
-        self.controller = FormationController(controller_gains(config))
         self.path = desired_path(config)
         estimator = config.estimator
         self._estimator_model = ConstantVelocityModel(estimator.accel_sigma_m_s2)
@@ -131,24 +137,30 @@ class CompanionCore:
             max_consecutive_rejections=estimator.reinit_after_rejections,
             initial_velocity_std_m_s=estimator.initial_velocity_sigma_m_s,
         )
-        self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
-        self.engagement = Engagement(config.sysid, config.engage)
         self.counters: Counter[str] = Counter()
         self.outgoing: list[bytes] = []
         self.last_solve_time_us = 0
         self.setpoints_sent = 0
+        self._next_heartbeat_s = 0.0
+        """Runner's clock: heartbeats before telemetry, and all of them in real time."""
+        self._start_flight()
+
+    def _start_flight(self) -> None:
+        """Everything that belongs to one boot of the autopilot (reset when it restarts)."""
+        self.own = OwnStateTracker()
+        self.controller = FormationController(controller_gains(self.config))
+        self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+        self.engagement = Engagement(self.sysid, self.config.engage)
         self._reference_seen_s: float | None = None
         self._lost = False
         self._answered_ms: int | None = None
         self._pending: list[MavMessage] = []
-        self._last_step_s: float | None = None
         """Lockstep: camera packets wait for the telemetry of their step, so that the
         pose at their image time is interpolated, not extrapolated."""
+        self._last_step_s: float | None = None
         self._telemetry_now_s: float | None = None
         self._last_control_now_s: float | None = None
         self._last_frame_now_s: float | None = None
-        self._next_heartbeat_s = 0.0
-        """Runner's clock: heartbeats before telemetry, and all of them in real time."""
         self._next_vehicle_heartbeat_s = 0.0
         """Vehicle time: heartbeats once lockstep telemetry flows."""
 
@@ -163,8 +175,10 @@ class CompanionCore:
 
     def next_timer_s(self) -> float | None:
         """When ``handle_timer`` wants to run next (runner's clock)."""
-        if self.lockstep and self.own.latest is not None:
-            return None  # everything runs on telemetry
+        if self.lockstep and self.own.latest is not None and self._telemetry_now_s is not None:
+            # Everything runs on telemetry; wake only to see whether it has stopped.
+            stale_from = self._telemetry_now_s + TELEMETRY_STALE_S
+            return max(self._next_heartbeat_s, stale_from)
         due = [self._next_heartbeat_s]
         if not self.lockstep and self._last_control_now_s is not None:
             due.append(self._control_due_s())
@@ -181,8 +195,14 @@ class CompanionCore:
             due = max(due, self._last_frame_now_s + 1.5 * self.period_s)
         return due
 
+    def _telemetry_stale(self, now_s: float) -> bool:
+        last = self._telemetry_now_s
+        return last is not None and now_s - last >= TELEMETRY_STALE_S
+
     def handle_timer(self, now_s: float) -> None:
-        clocked = self.own.latest is None or not self.lockstep
+        # Heartbeats on the runner's clock before telemetry, in real time, and when
+        # lockstep telemetry has stopped (so that a restarted plant hears us again).
+        clocked = self.own.latest is None or not self.lockstep or self._telemetry_stale(now_s)
         if clocked and now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
             self.outgoing.append(self.link.encode(_heartbeat()))
@@ -207,6 +227,10 @@ class CompanionCore:
                 continue
             msg_type = msg.get_type()
             if msg_type == "LOCAL_POSITION_NED":
+                latest = self.own.latest
+                if latest and msg.time_boot_ms < latest.time_boot_ms - REBOOT_BACKWARDS_MS:
+                    self.counters["autopilot_restarts"] += 1
+                    self._start_flight()
                 self.own.on_local_position(msg)
                 self._telemetry_now_s = now_s
             elif msg_type == "ATTITUDE":
@@ -246,10 +270,13 @@ class CompanionCore:
                 self.counters["camera_not_detected"] += 1
                 continue
             if self.lockstep:
+                if len(self._pending) >= MAX_PENDING_FRAMES:  # no telemetry comes to use them
+                    self._pending.pop(0)
+                    self.counters["camera_pending_dropped"] += 1
                 self._pending.append(msg)
                 used = True  # by the step whose telemetry comes next
             else:
-                used |= self._measure(msg)
+                used |= self._measure(msg, self._vehicle_time_s(now_s))
         if used and not self.lockstep and self.own.latest is not None:
             self._last_frame_now_s = now_s
             last = self._last_control_now_s
@@ -257,8 +284,12 @@ class CompanionCore:
                 self._control_now(now_s)
         return used
 
-    def _measure(self, msg: MavMessage) -> bool:
+    def _measure(self, msg: MavMessage, vehicle_s: float | None) -> bool:
         image_time_s = msg.time_usec / 1e6
+        if vehicle_s is not None and image_time_s > vehicle_s + FUTURE_IMAGE_TOLERANCE_S:
+            # A camera clock ahead of the vehicle's would hold the estimator there for good.
+            self.counters["camera_from_the_future"] += 1
+            return False
         pose = self.own.pose_at(image_time_s)
         if pose is None:
             self.counters["camera_before_telemetry"] += 1
@@ -312,7 +343,7 @@ class CompanionCore:
             if self._last_step_s is not None and msg.time_usec / 1e6 <= self._last_step_s:
                 # Its step is already answered: a run repeats only if this stays at 0.
                 self.counters["camera_late_for_its_step"] += 1
-            self._measure(msg)
+            self._measure(msg, time_s)
         self._pending.clear()
         self._last_step_s = time_s
         state = self._reference_state(time_s)
@@ -412,6 +443,7 @@ class CompanionCore:
                 "invalid": e.invalid,
                 "reinitialisations": e.reinitialisations,
             },
+            "telemetry_refused": self.own.refused,
             "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),

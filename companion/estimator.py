@@ -546,7 +546,8 @@ class NeighbourEstimator:
         observer_gamma_rad: float,
     ) -> UpdateOutcome:
         """Use one measurement; the observer's pose is the one at ``m.image_time_s``."""
-        if not _valid(m):
+        pose = (*observer_pos_ned_m, observer_chi_rad, observer_gamma_rad)
+        if not _valid(m) or not all(math.isfinite(x) for x in pose):
             self._invalid += 1
             return UpdateOutcome.INVALID
         if self._time_s is not None and m.image_time_s < self._time_s:
@@ -585,7 +586,7 @@ class NeighbourEstimator:
 
         nis = _quadratic_form(ekf.y[:, 0].tolist(), ekf.SI.tolist())
         self._last_nis = nis
-        if nis > self._params.nis_gate:
+        if not nis <= self._params.nis_gate:  # a NaN NIS fails the gate too
             # filterpy assigns new arrays in update, so the predicted ones are intact.
             ekf.x, ekf.P = x_pred, p_pred
             self._rejected += 1

@@ -8,7 +8,7 @@ Hermite interpolation through the velocities, angles linearly (course
 unwrapped); past the newest state, positions are extrapolated with its
 velocity and the angles with the body rates of its ATTITUDE
 (``chidot = r cos g - p sin g``, ``gammadot = q`` for a body frame without
-bank).
+bank). Poses are the body frame's (ATTITUDE's yaw and pitch): the camera's.
 """
 
 from __future__ import annotations
@@ -26,11 +26,13 @@ Vec3 = tuple[float, float, float]
 
 @dataclass(frozen=True, slots=True)
 class Pose:
-    """Where the vehicle was and how its body (velocity) frame was turned."""
+    """Where the vehicle was and how its body frame (the camera's) was turned."""
 
     pos_ned_m: Vec3
     chi_rad: float
+    """Yaw of the body frame."""
     gamma_rad: float
+    """Pitch of the body frame."""
 
 
 class OwnStateTracker:
@@ -39,12 +41,23 @@ class OwnStateTracker:
         self._attitude: MavMessage | None = None
         self._history: deque[tuple[float, OwnState]] = deque(maxlen=history)
         self.latest: OwnState | None = None
+        self.refused = 0
 
     def on_local_position(self, msg: MavMessage) -> OwnState | None:
+        """Take a LOCAL_POSITION_NED; one with a non-finite field is refused (None, and
+        ``refused`` counts it): a NaN would otherwise reach every later setpoint."""
+        if not _finite(msg, ("x", "y", "z", "vx", "vy", "vz")):
+            self.refused += 1
+            return None
         self._position = msg
         return self._refresh()
 
     def on_attitude(self, msg: MavMessage) -> OwnState | None:
+        """Take an ATTITUDE (refused like a bad LOCAL_POSITION_NED)."""
+        fields = ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
+        if not _finite(msg, fields):
+            self.refused += 1
+            return None
         self._attitude = msg
         return self._refresh()
 
@@ -78,12 +91,12 @@ class OwnStateTracker:
             chi_rate, gamma_rate = self._angle_rates()
             return Pose(
                 (pos[0], pos[1], pos[2]),
-                last.chi_rad + chi_rate * dt,
-                last.gamma_rad + gamma_rate * dt,
+                last.body_yaw_rad + chi_rate * dt,
+                last.body_pitch_rad + gamma_rate * dt,
             )
         t_first, first = self._history[0]
         if time_s <= t_first:
-            return Pose(first.pos_ned_m, first.chi_rad, first.gamma_rad)
+            return Pose(first.pos_ned_m, first.body_yaw_rad, first.body_pitch_rad)
         for older, newer in itertools.pairwise(self._history):
             if older[0] <= time_s <= newer[0]:
                 return _interpolate(older, newer, time_s)
@@ -100,6 +113,10 @@ class OwnStateTracker:
         )
 
 
+def _finite(msg: MavMessage, fields: tuple[str, ...]) -> bool:
+    return all(math.isfinite(getattr(msg, name)) for name in fields)
+
+
 def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: float) -> Pose:
     (t0, s0), (t1, s1) = a, b
     h = t1 - t0
@@ -112,6 +129,6 @@ def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: f
             s0.pos_ned_m, s0.vel_ned_m_s, s1.pos_ned_m, s1.vel_ned_m_s, strict=True
         )
     )
-    chi = s0.chi_rad + u * wrap_pi(s1.chi_rad - s0.chi_rad)
-    gamma = s0.gamma_rad + u * (s1.gamma_rad - s0.gamma_rad)
+    chi = s0.body_yaw_rad + u * wrap_pi(s1.body_yaw_rad - s0.body_yaw_rad)
+    gamma = s0.body_pitch_rad + u * (s1.body_pitch_rad - s0.body_pitch_rad)
     return Pose((pos[0], pos[1], pos[2]), chi, gamma)

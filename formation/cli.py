@@ -14,6 +14,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from formation.config_loading import ConfigError
 from formation.parent_watch import ParentWatch
 from mavlink_dialect.config_base import Address
@@ -65,18 +67,18 @@ def cmd_plant(args: argparse.Namespace) -> int:
     from sitl_plant.runner import PlantRunner, PlantStartError
 
     out_arg = Path(args.out) if args.out else None
-    # The run directory gets the scenario as flown (overrides applied): `report` reads it.
-    scenario, out, _ = prepare(Path(args.scenario), _overrides(args), out_arg, suffix="plant")
     gcs = parse_udpout(args.gcs) if args.gcs else None
+    # The run directory gets the scenario as flown (overrides applied): `report` reads it.
+    scenario, out, _ = prepare(Path(args.scenario), _overrides(args), out_arg, "plant", gcs)
     config = plant_config(scenario, gcs)
-    runner = PlantRunner(
-        config,
-        out,
-        lockstep=args.lockstep,
-        progress=sys.stdout if args.progress else None,
-        stop_check=ParentWatch(args.parent_pid).orphaned,
-    )
     try:
+        runner = PlantRunner(
+            config,
+            out,
+            lockstep=args.lockstep,
+            progress=sys.stdout if args.progress else None,
+            stop_check=ParentWatch(args.parent_pid).orphaned,
+        )
         return runner.run()
     except PlantStartError as exc:
         print(f"formation plant: {exc}", file=sys.stderr)
@@ -112,12 +114,17 @@ def cmd_companion(args: argparse.Namespace) -> int:
 def _network_overrides(config: Any, args: argparse.Namespace) -> Any:
     network = config.network
     autopilot, camera = network.autopilot, network.camera_listen
-    if args.plant_host is not None:
-        autopilot = autopilot.model_copy(update={"host": args.plant_host})
-    if args.plant_port is not None:
-        autopilot = autopilot.model_copy(update={"port": args.plant_port})
-    if args.camera_port is not None:
-        camera = camera.model_copy(update={"port": args.camera_port})
+    try:  # built anew, not copied: the flags' values are validated like the file's
+        autopilot = Address(
+            host=args.plant_host if args.plant_host is not None else autopilot.host,
+            port=args.plant_port if args.plant_port is not None else autopilot.port,
+        )
+        camera = Address(
+            host=camera.host, port=args.camera_port if args.camera_port is not None else camera.port
+        )
+    except ValidationError as exc:
+        problem = exc.errors()[0]["msg"]
+        raise ConfigError(f"--plant-host/--plant-port/--camera-port: {problem}") from None
     updates: dict[str, Any] = {
         "network": network.model_copy(update={"autopilot": autopilot, "camera_listen": camera})
     }

@@ -29,7 +29,7 @@ import yaml
 
 from formation.config_loading import ConfigError, validate
 from formation.processes import FORMATION, Child, stop_all
-from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping
+from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping, plant_config
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import Address
 
@@ -52,17 +52,27 @@ def default_run_dir(name: str, now: dt.datetime | None = None) -> Path:
 
 
 def prepare(
-    scenario_path: Path, overrides: dict[str, Any], out: Path | None, suffix: str | None = None
+    scenario_path: Path,
+    overrides: dict[str, Any],
+    out: Path | None,
+    suffix: str | None = None,
+    gcs: Address | None = None,
 ) -> tuple[Scenario, Path, Path]:
-    """Validate, pick the run directory, and write the scenario that will run into it."""
+    """Validate (the ground-station link included), pick the run directory, and write
+    the scenario that will run into it."""
     data = load_scenario_mapping(scenario_path)
     data.update(overrides)
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides}
     scenario = validate(Scenario, data, str(scenario_path), given)
+    plant_config(scenario, gcs)  # refuses a ground-station port that is a vehicle's
     run_dir = out or default_run_dir(f"{scenario.name}-{suffix}" if suffix else scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     resolved = run_dir / "scenario.yaml"
-    resolved.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
+    if scenario_path.resolve() != resolved.resolve() or overrides:
+        # Atomically: companions started beside the plant may be reading it.
+        partial = resolved.with_suffix(".yaml.partial")
+        partial.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
+        os.replace(partial, resolved)
     return scenario, run_dir, resolved
 
 
@@ -129,9 +139,9 @@ def run_formation(
     """Fly the scenario; ``terminal`` None runs quietly, ``plots`` False skips the figures."""
     if terminal is None:
         terminal = open(os.devnull, "w")  # noqa: SIM115
-    scenario, run_dir, resolved = prepare(scenario_path, overrides or {}, out)
     if gcs is None and not lockstep:
         gcs = Address(host=ports.DEFAULT_HOST, port=ports.GCS_PORT)
+    scenario, run_dir, resolved = prepare(scenario_path, overrides or {}, out, gcs=gcs)
     clock = ["--lockstep" if lockstep else "--realtime"]
     plant_args = [*FORMATION, "plant", "--scenario", str(resolved), "--out", str(run_dir)]
     plant_args += [*clock, "--progress"]
@@ -252,7 +262,10 @@ def report(run_dir: Path, terminal: TextIO = sys.stdout, plots: bool = True) -> 
     scenario = load_scenario(run_dir / "scenario.yaml")
     counters = _json(run_dir / "counters.json") or {}
     lockstep = counters.get("runner", {}).get("mode", "lockstep") == "lockstep"
-    metrics = _results(scenario, run_dir, lockstep, terminal, plots)
+    try:
+        metrics = _results(scenario, run_dir, lockstep, terminal, plots)
+    except (ValueError, KeyError) as exc:
+        raise ConfigError(f"{run_dir}: its records cannot be read: {exc}") from None
     if metrics is None:
         raise ConfigError(f"{run_dir}: no truth.csv: not a run directory")
     return metrics

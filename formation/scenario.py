@@ -128,20 +128,16 @@ class Scenario(Model):
         return self.vehicles[index].camera_port or self.network.camera_base_port + index
 
     def _check_ports(self) -> None:
-        used: dict[tuple[str, int], str] = {}
+        """Every link and camera port differs from every other, whatever their hosts:
+        0.0.0.0 and 127.0.0.1 are one machine, and a bind would fail."""
+        used: dict[int, str] = {}
         for i in range(len(self.vehicles)):
-            for name, host, port in (
-                ("link", self.network.host, self.link_port(i)),
-                ("camera", self.camera_host(i), self.camera_port(i)),
-            ):
+            for name, port in (("link", self.link_port(i)), ("camera", self.camera_port(i))):
                 if port > 65535:
                     raise ValueError(f"vehicles[{i}]: {name} port {port} is beyond 65535")
-                key = (host, port)
-                if key in used:
-                    raise ValueError(
-                        f"vehicles[{i}]: {name} port {port} is also the {used[key]} port"
-                    )
-                used[key] = f"{name} port of vehicles[{i}]"
+                if port in used:
+                    raise ValueError(f"vehicles[{i}]: {name} port {port} is also the {used[port]}")
+                used[port] = f"{name} port of vehicles[{i}]"
 
     def ports_in_use(self) -> set[int]:
         return {self.link_port(i) for i in range(len(self.vehicles))} | {

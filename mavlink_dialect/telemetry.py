@@ -13,9 +13,12 @@ and the companion share one definition:
   in the SITL). In lockstep a companion answers with a setpoint stamped with
   the same ``time_boot_ms``.
 
-Speed comes from the velocity vector; course and flight-path angle come from
-ATTITUDE, because they stay defined at zero speed (the paper's cases start
-at v = 0).
+Speed, course and flight-path angle come from the velocity vector (on a real
+aircraft they differ from yaw and pitch by wind, angle of attack and
+sideslip); below ``COURSE_FROM_VELOCITY_ABOVE_M_S`` the velocity has no
+usable direction and ATTITUDE's yaw and pitch stand in (the paper's cases
+start at v = 0). The body's yaw and pitch -- the camera's frame -- come from
+ATTITUDE.
 """
 
 from __future__ import annotations
@@ -47,9 +50,13 @@ class OwnState:
     vel_ned_m_s: tuple[float, float, float]
     speed_m_s: float
     chi_rad: float
-    """Course (flight-path yaw), from ATTITUDE.yaw."""
+    """Course (flight-path yaw), from the velocity (ATTITUDE.yaw when nearly still)."""
     gamma_rad: float
-    """Flight-path angle, positive climbing, from ATTITUDE.pitch."""
+    """Flight-path angle, positive climbing, from the velocity (or ATTITUDE.pitch)."""
+    body_yaw_rad: float
+    """ATTITUDE.yaw: the heading of the body frame (the camera's)."""
+    body_pitch_rad: float
+    """ATTITUDE.pitch."""
 
 
 def local_position_ned_fields(
@@ -105,18 +112,27 @@ def attitude_message(
     return mavlink.MAVLink_attitude_message(*fields)
 
 
+COURSE_FROM_VELOCITY_ABOVE_M_S = 0.05
+
+
 def own_state(local_position: MavMessage, attitude: MavMessage) -> OwnState:
     """Combine one LOCAL_POSITION_NED and one ATTITUDE into a state.
 
     The caller pairs messages of the same ``time_boot_ms``; the state carries
     LOCAL_POSITION_NED's.
     """
-    vel = (float(local_position.vx), float(local_position.vy), float(local_position.vz))
+    vn, ve, vd = float(local_position.vx), float(local_position.vy), float(local_position.vz)
+    horizontal = math.hypot(vn, ve)
+    speed = math.hypot(horizontal, vd)
+    yaw, pitch = float(attitude.yaw), float(attitude.pitch)
+    moving = speed > COURSE_FROM_VELOCITY_ABOVE_M_S
     return OwnState(
         time_boot_ms=int(local_position.time_boot_ms),
         pos_ned_m=(float(local_position.x), float(local_position.y), float(local_position.z)),
-        vel_ned_m_s=vel,
-        speed_m_s=math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2),
-        chi_rad=float(attitude.yaw),
-        gamma_rad=float(attitude.pitch),
+        vel_ned_m_s=(vn, ve, vd),
+        speed_m_s=speed,
+        chi_rad=math.atan2(ve, vn) if moving else yaw,
+        gamma_rad=math.atan2(-vd, horizontal) if moving else pitch,
+        body_yaw_rad=yaw,
+        body_pitch_rad=pitch,
     )

@@ -161,9 +161,6 @@ class PlantCore:
             out.append(Kinematics(t, pos, row[3], row[4], row[5], a[2] / v, -a[1] / v))
         return out
 
-    def kinematics(self, index: int) -> Kinematics:
-        return self._kinematics[index]
-
     def step(self) -> None:
         """Advance the world by one step."""
         t = self.time_s
@@ -301,12 +298,23 @@ class PlantCore:
         link_frames, gcs_frames = [], []
         for link, msg in vehicle.outbox:
             if link in (None, Link.COMPANION) and self.peer_heard[vehicle.index]:
-                link_frames.append(self.link_codecs[vehicle.index].encode(msg))
+                link_frames += self._encoded(self.link_codecs[vehicle.index], [msg])
             if link in (None, Link.GCS) and self.gcs_enabled:
-                gcs_frames.append(self.gcs_codecs[vehicle.index].encode(msg))
+                gcs_frames += self._encoded(self.gcs_codecs[vehicle.index], [msg])
         vehicle.outbox.clear()
         self._send(Channel.LINK, vehicle.index, link_frames)
         self._send(Channel.GCS, 0, gcs_frames)
+
+    def _encoded(self, codec: MavCodec, messages: list[MavMessage]) -> list[bytes]:
+        """Frames of ``messages``; one whose values do not fit its fields (what a peer's
+        command or parameter led to) is counted and left out, never raised."""
+        frames = []
+        for msg in messages:
+            try:
+                frames.append(codec.encode(msg))
+            except (struct.error, OverflowError, ValueError, TypeError):
+                self.counters[f"encode_errors_{msg.get_type().lower()}"] += 1
+        return frames
 
     def _send(self, channel: Channel, index: int, frames: list[bytes]) -> None:
         if not frames:
@@ -325,12 +333,12 @@ class PlantCore:
             if self.gcs_enabled:
                 codec = self.gcs_codecs[i]
                 messages = vehicle.telemetry(Link.GCS, step, k, self.boot_unix_us)
-                self._send(Channel.GCS, 0, [codec.encode(m) for m in messages])
+                self._send(Channel.GCS, 0, self._encoded(codec, messages))
 
     def _emit_link_telemetry(self, vehicle: Vehicle, k: Kinematics) -> None:
         codec = self.link_codecs[vehicle.index]
         messages = vehicle.telemetry(Link.COMPANION, self.step_index, k, self.boot_unix_us)
-        frames = [codec.encode(m) for m in messages]
+        frames = self._encoded(codec, messages)
         ms = k.time_boot_ms
         position = local_position_ned_fields(ms, k.pos_ned_m, k.speed_m_s, k.chi_rad, k.gamma_rad)
         attitude = attitude_fields(ms, k.chi_rad, k.gamma_rad, k.chi_rate_rad_s, k.gamma_rate_rad_s)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 from sitl_plant.core import TRUTH_COLUMNS, PlantCore
@@ -54,18 +53,6 @@ class RunRecords:
         counters = core.counters_dict()
         counters.update(extra or {})
         (self.out_dir / COUNTERS_FILE).write_text(json.dumps(counters, indent=2) + "\n")
-
-    def __enter__(self) -> RunRecords:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self._truth.close()
-        self._tlog.close()
 
 
 def format_truth_row(row: tuple[Any, ...]) -> str:

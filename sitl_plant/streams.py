@@ -27,6 +27,9 @@ STREAM_IDS: dict[str, int] = {
 STREAM_NAMES = {msg_id: name for name, msg_id in STREAM_IDS.items()}
 
 
+MAX_INTERVAL_US = 2**31 - 1
+
+
 def _interval_steps(rate_hz: float, dt_s: float) -> int | None:
     if rate_hz <= 0.0:
         return None
@@ -52,16 +55,19 @@ class StreamSchedule:
         """Current interval of a stream in microseconds; None when off or not a stream."""
         name = STREAM_NAMES.get(msg_id)
         interval = self._intervals.get(name) if name else None
-        return None if interval is None else round(interval * self._dt_s * 1e6)
+        if interval is None:
+            return None
+        return min(MAX_INTERVAL_US, round(interval * self._dt_s * 1e6))
 
     def set_rate_hz(self, name: str, rate_hz: float) -> None:
         """A stream's rate as a parameter sets it: 0 switches it off."""
         self._intervals[name] = _interval_steps(rate_hz, self._dt_s)
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
-        """Apply SET_MESSAGE_INTERVAL; False when ``msg_id`` is not a stream here."""
+        """Apply SET_MESSAGE_INTERVAL; False when ``msg_id`` is not a stream here or the
+        interval is not a number MESSAGE_INTERVAL can report (int32 microseconds)."""
         name = STREAM_NAMES.get(msg_id)
-        if name is None:
+        if name is None or not -1 <= interval_us <= MAX_INTERVAL_US:
             return False
         if interval_us == 0:
             self._intervals[name] = self._defaults[name]

@@ -126,6 +126,12 @@ def sys_status(k: Kinematics) -> MavMessage:
     )
 
 
+def _fit(value: float, bits: int, signed: bool = True) -> int:
+    """``value`` rounded and saturated to a wire integer field (a fast vehicle's cm/s)."""
+    low, high = (-(2 ** (bits - 1)), 2 ** (bits - 1) - 1) if signed else (0, 2**bits - 1)
+    return int(max(low, min(high, round(value))))
+
+
 def _hdg_cdeg(chi_rad: float) -> int:
     return round(math.degrees(wrap_pi(chi_rad)) % 360.0 * 100) % 36000
 
@@ -135,13 +141,13 @@ def global_position_int(k: Kinematics, home: HomeConfig) -> MavMessage:
     vn, ve, vd = k.vel_ned_m_s
     return mavlink.MAVLink_global_position_int_message(
         k.time_boot_ms,
-        round(lat * 1e7),
-        round(lon * 1e7),
-        round(alt * 1000),
-        round(-k.pos_ned_m[2] * 1000),
-        round(vn * 100),
-        round(ve * 100),
-        round(vd * 100),
+        _fit(lat * 1e7, 32),
+        _fit(lon * 1e7, 32),
+        _fit(alt * 1000, 32),
+        _fit(-k.pos_ned_m[2] * 1000, 32),
+        _fit(vn * 100, 16),
+        _fit(ve * 100, 16),
+        _fit(vd * 100, 16),
         _hdg_cdeg(k.chi_rad),
     )
 
@@ -152,12 +158,12 @@ def gps_raw_int(k: Kinematics, home: HomeConfig) -> MavMessage:
     return mavlink.MAVLink_gps_raw_int_message(
         round(k.time_s * 1e6),
         mavlink.GPS_FIX_TYPE_3D_FIX,
-        round(lat * 1e7),
-        round(lon * 1e7),
-        round(alt * 1000),
+        _fit(lat * 1e7, 32),
+        _fit(lon * 1e7, 32),
+        _fit(alt * 1000, 32),
         80,
         120,
-        round(math.hypot(vn, ve) * 100),
+        _fit(math.hypot(vn, ve) * 100, 16, signed=False),
         _hdg_cdeg(k.chi_rad),
         16,
     )

@@ -50,9 +50,9 @@ HOLD_SPEED_GAIN_1_S = 1.0
 HOLD_GAMMA_GAIN_1_S = 2.0
 """Position-mode hold: gammadot = -gain * gamma, i.e. a_y = gain * V * gamma."""
 IN_AIR_SPEED_M_S = 0.1
+"""An armed vehicle faster than this is in the air (it cannot be disarmed without force)."""
 EVERY_STEP_ON_COMPANION_LINK = ("local_position_ned", "attitude")
 """A companion controls at the step rate: these go every step on its link, whatever the rates."""
-"""An armed vehicle faster than this is in the air (it cannot be disarmed without force)."""
 
 Accel = tuple[float, float, float]
 
@@ -179,8 +179,9 @@ class Vehicle:
         )
         before = self.flight.mode
         self.flight, result, text = flight_modes.apply(self.flight, event, conditions)
+        if event in (Event.SET_POSCTL, Event.SET_OFFBOARD) and result == flight_modes.ACCEPTED:
+            self.failsafe = False  # someone took charge: the failsafe is over
         if self.flight.mode == MainMode.OFFBOARD and before != MainMode.OFFBOARD:
-            self.failsafe = False
             self.offboard_since_s = k.time_s
         if text is not None:
             self.outbox.append((None, telemetry_messages.statustext(severity, text)))
@@ -248,6 +249,10 @@ class Vehicle:
             )
             valid = math.isfinite(p2)
             if valid and not fixed and self.streams[link].set_interval(_whole(p1), p2):
+                if link is Link.GCS:  # the SR_* parameter says the rate in force
+                    interval = self.streams[link].interval_us(_whole(p1))
+                    rate = 0.0 if interval is None else 1e6 / interval
+                    self.params.values[STREAM_PARAM[STREAM_NAMES[_whole(p1)]]] = rate
                 return accepted, None
             return int(mavlink.MAV_RESULT_DENIED), None
         if cmd == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:

@@ -261,3 +261,57 @@ def test_real_time_frames_drive_the_steps_even_when_they_come_just_after_the_tim
         triggered += len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) > before
     # The first frame comes just after a timer step; from the second on, frames drive.
     assert triggered >= len(frames) - 1
+
+
+def test_a_frame_from_the_future_is_refused_and_tracking_goes_on() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    for k in range(10):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    future = mavlink.MAVLink_camera_relative_bearing_message(
+        10**9, 0, 2, 1, 3.0, 0.3, 0.0, 0.05, 0.005, 1
+    )
+    ap.core.receive_camera(ap.camera.encode(future), 0.1)
+    for k in range(10, 200):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    assert ap.core.counters["camera_from_the_future"] == 1
+    assert ap.core.estimator.counters.out_of_sequence == 0
+    assert ap.of_type("FORMATION_STATUS")[-1].state == mavlink.FORMATION_STATE_TRACKING
+
+
+def test_a_restarted_autopilot_starts_a_new_flight() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    for k in range(300):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    for k in range(3):  # time since boot begins again
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    assert ap.core.counters["autopilot_restarts"] == 1
+    stamps = [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")][-3:]
+    assert stamps == [0, 10, 20]
+    assert ap.core.estimator.counters.out_of_sequence == 0
+
+
+def test_in_lockstep_it_announces_itself_again_when_telemetry_stops() -> None:
+    core = CompanionCore(follower())
+    ap = Autopilot(core)
+    ap.telemetry(0.0, now=50.0)
+    ap.sent.clear()
+    now = 50.0
+    while now < 55.0:
+        due = core.next_timer_s()
+        assert due is not None and due > now
+        now = due
+        core.handle_timer(now)
+        ap.collect()
+    assert 3 <= len(ap.of_type("HEARTBEAT")) <= 5  # ~1 Hz after a second of silence
+
+
+def test_lockstep_frames_without_telemetry_do_not_pile_up() -> None:
+    ap = Autopilot(CompanionCore(follower()))
+    ap.telemetry(0.0)
+    for k in range(1, 200):
+        ap.frame(k * DT)
+    assert ap.core.counters["camera_pending_dropped"] == 199 - 64

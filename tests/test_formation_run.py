@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
@@ -237,3 +238,44 @@ def test_check_prints_the_bounds_and_refuses_a_path_too_aggressive(tmp_path: Pat
     )  # fmt: skip
     assert bad.returncode == 1
     assert "CANNOT be flown" in bad.stdout
+
+
+def one_line_failure(args: list[str]) -> str:
+    result = subprocess.run(args, capture_output=True, text=True, timeout=120, check=False)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    return result.stderr
+
+
+def test_more_bad_inputs_are_one_line_errors(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1"))
+    link_port = yaml.safe_load(path.read_text())["network"]["link_base_port"]
+    clash = one_line_failure(
+        [*FORMATION, "run", str(path), "--realtime", "--gcs", f"udpout:127.0.0.1:{link_port + 1}",
+         "--out", str(tmp_path / "never")]
+    )  # fmt: skip
+    assert "is also a vehicle port" in clash
+    assert not (tmp_path / "never").exists()
+    unresolvable = one_line_failure(
+        [*FORMATION, "plant", "--scenario", str(path), "--gcs", "udpout:no.such.host.invalid:1",
+         "--out", str(tmp_path / "p")]
+    )  # fmt: skip
+    assert "cannot resolve host 'no.such.host.invalid'" in unresolvable
+    port = one_line_failure(
+        [*FORMATION, "companion", "--scenario", str(path), "--uav", "2", "--camera-port", "70000"]
+    )
+    assert "--camera-port" in port and "less than or equal to 65535" in port
+    broken = tmp_path / "broken-run"
+    broken.mkdir()
+    (broken / "scenario.yaml").write_text(path.read_text())
+    (broken / "truth.csv").write_text("not,the,columns\n1,2,3\n")
+    assert "its records cannot be read" in one_line_failure([*FORMATION, "report", str(broken)])
+
+
+def test_one_port_on_two_hosts_of_one_machine_is_refused(tmp_path: Path) -> None:
+    data = scenario_dict("case1", network={"host": "0.0.0.0", "link_base_port": 15541})
+    path = tmp_path / "clash.yaml"
+    path.write_text(yaml.safe_dump(data))
+    message = one_line_failure([*FORMATION, "check", str(path)])
+    assert "camera port 15541 is also the link port of vehicles[0]" in message

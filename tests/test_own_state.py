@@ -34,7 +34,28 @@ def test_a_state_needs_both_messages_and_the_step_needs_equal_stamps() -> None:
     assert state is not None
     assert tracker.complete_stamp_ms() == 10
     assert (state.pos_ned_m, state.speed_m_s) == ((1.0, 2.0, 3.0), pytest.approx(1.0))
-    assert (state.chi_rad, state.gamma_rad) == pytest.approx((0.5, 0.1))
+    # Course and flight-path angle are the velocity's (north, level); the body's are ATTITUDE's.
+    assert (state.chi_rad, state.gamma_rad) == pytest.approx((0.0, 0.0))
+    assert (state.body_yaw_rad, state.body_pitch_rad) == pytest.approx((0.5, 0.1))
+
+
+def test_nearly_still_the_course_is_the_attitudes() -> None:
+    tracker = OwnStateTracker()
+    tracker.on_local_position(wire(local_position_ned_message(0, (0, 0, 0), 0.0, 0, 0)))
+    state = tracker.on_attitude(wire(attitude_message(0, 1.0, 0.2, 0.0, 0.0)))
+    assert state is not None
+    assert (state.chi_rad, state.gamma_rad) == pytest.approx((1.0, 0.2))
+
+
+def test_non_finite_telemetry_is_refused_and_counted() -> None:
+    tracker = OwnStateTracker()
+    tracker.on_local_position(wire(local_position_ned_message(0, (0, 0, 0), 1.0, 0, 0)))
+    tracker.on_attitude(wire(attitude_message(0, 0.0, 0.0, 0.0, 0.0)))
+    good = tracker.latest
+    bad = wire(local_position_ned_message(10, (float("nan"), 0, 0), 1.0, 0, 0))
+    assert tracker.on_local_position(bad) is None
+    assert tracker.refused == 1
+    assert tracker.latest is good
 
 
 def test_positions_between_samples_are_exact_for_constant_acceleration() -> None:

@@ -320,3 +320,43 @@ def test_garbage_is_counted_and_the_plant_keeps_stepping() -> None:
     h.setpoint(0, (0.0, 0.0, 0.0))
     h.step(3)
     assert h.core.step_index == 3
+
+
+def test_intervals_beyond_what_message_interval_can_say_are_refused() -> None:
+    h = Harness(plant_config(gcs=True))
+    gpi = mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+    h.from_gcs(command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, gpi, 3e9))
+    h.from_gcs(mavlink.MAVLink_param_set_message(1, 1, b"SR_GPS_RAW", 0.0001, 9))
+    h.from_gcs(command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_GPS_RAW_INT))
+    results = [m.result for _, m in h.of_type("COMMAND_ACK")]
+    assert results == [mavlink.MAV_RESULT_DENIED, mavlink.MAV_RESULT_ACCEPTED]
+    (interval,) = [m.interval_us for _, m in h.of_type("MESSAGE_INTERVAL")]
+    assert interval == 2**31 - 1  # saturated, as the field allows
+
+
+def test_set_message_interval_shows_in_the_rate_parameter() -> None:
+    h = Harness(plant_config(gcs=True))
+    h.from_gcs(
+        command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_VFR_HUD, 50_000)
+    )
+    h.from_gcs(mavlink.MAVLink_param_request_read_message(1, 1, b"SR_VFR_HUD", -1))
+    (value,) = [m.param_value for _, m in h.of_type("PARAM_VALUE")]
+    assert value == pytest.approx(20.0)
+
+
+def test_telemetry_of_a_very_fast_vehicle_saturates_instead_of_failing() -> None:
+    h = Harness(plant_config(gcs=True))
+    h.core.state[0, 3] = 400.0  # m/s: beyond GLOBAL_POSITION_INT's int16 cm/s
+    h.setpoint(0, (0.0, 0.0, 0.0))
+    h.step(20)
+    fast = [m for _, m in h.of_type("GLOBAL_POSITION_INT", Channel.GCS)][-1]
+    assert fast.vx == 2**15 - 1
+    assert not any(k.startswith("encode_errors") for k in h.core.counters)
+
+
+def test_commanding_a_mode_ends_the_failsafe() -> None:
+    h = Harness(plant_config())
+    h.step(150)  # no setpoints: failsafe
+    assert h.core.vehicles[0].failsafe
+    h.link(0, command(mavlink.MAV_CMD_DO_SET_MODE, 1, MainMode.POSCTL))
+    assert not h.core.vehicles[0].failsafe

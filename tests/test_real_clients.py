@@ -184,12 +184,6 @@ def test_mavproxy_sees_every_vehicle_move_lists_parameters_and_changes_a_mode(
             proxy.expect(
                 lambda line, s=sysid: f"Detected vehicle {s}:1 " in line, 60, f"vehicle {sysid}"
             )
-        for sysid in SYSIDS:
-            first = mavproxy_position(proxy, sysid)
-            deadline = time.monotonic() + 30
-            while (later := mavproxy_position(proxy, sysid))[0] < first[0] + 1000:
-                assert time.monotonic() < deadline, f"UAV {sysid}: no newer position"
-            assert later[1:] != first[1:], f"UAV {sysid} does not move"
         count = proxy.expect(
             lambda line: line.startswith("Received") and "parameters" in line, 60, "parameters"
         )
@@ -217,5 +211,12 @@ def test_mavproxy_sees_every_vehicle_move_lists_parameters_and_changes_a_mode(
         proxy.send(f"mode {int(MainMode.OFFBOARD)}")
         proxy.expect(lambda line: "DO_SET_MODE: ACCEPTED" in line, 20, "back to offboard")
         proxy.expect(lambda line: "AP: Mode: OFFBOARD" in line, 20, "offboard again")
+        # Last: selecting each vehicle makes MAVProxy fetch its parameters too.
+        for sysid in SYSIDS:
+            first = mavproxy_position(proxy, sysid)
+            deadline = time.monotonic() + 30
+            while (later := mavproxy_position(proxy, sysid))[0] < first[0] + 1000:
+                assert time.monotonic() < deadline, f"UAV {sysid}: no newer position"
+            assert later[1:] != first[1:], f"UAV {sysid} does not move"
     finally:
         proxy.stop()
