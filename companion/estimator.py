@@ -299,24 +299,18 @@ def measurement(
     target_pos_ned_m: Vec3, observer_pos_ned_m: Vec3, chi_rad: float, gamma_rad: float
 ) -> Vec3:
     """``(range_m, azimuth_rad, elevation_rad)`` of a target seen by an observer."""
-    rel = (
-        target_pos_ned_m[0] - observer_pos_ned_m[0],
-        target_pos_ned_m[1] - observer_pos_ned_m[1],
-        target_pos_ned_m[2] - observer_pos_ned_m[2],
-    )
-    return _measure(rel, chi_rad, gamma_rad)[0]
+    return _measure(_relative(target_pos_ned_m, observer_pos_ned_m), chi_rad, gamma_rad)[0]
 
 
 def measurement_jacobian(
     target_pos_ned_m: Vec3, observer_pos_ned_m: Vec3, chi_rad: float, gamma_rad: float
 ) -> Mat3:
     """d(range, azimuth, elevation) / d(target position), rows per measurement."""
-    rel = (
-        target_pos_ned_m[0] - observer_pos_ned_m[0],
-        target_pos_ned_m[1] - observer_pos_ned_m[1],
-        target_pos_ned_m[2] - observer_pos_ned_m[2],
-    )
-    return _measure(rel, chi_rad, gamma_rad)[1]
+    return _measure(_relative(target_pos_ned_m, observer_pos_ned_m), chi_rad, gamma_rad)[1]
+
+
+def _relative(target: Vec3, observer: Vec3) -> Vec3:
+    return (target[0] - observer[0], target[1] - observer[1], target[2] - observer[2])
 
 
 def inverse_measurement(

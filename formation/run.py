@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
+import io
 import json
 import os
 import select
@@ -138,7 +139,7 @@ def run_formation(
 ) -> RunOutcome:
     """Fly the scenario; ``terminal`` None runs quietly, ``plots`` False skips the figures."""
     if terminal is None:
-        terminal = open(os.devnull, "w")  # noqa: SIM115
+        terminal = io.StringIO()  # quiet: the summary is a few lines, kept and dropped
     if gcs is None and not lockstep:
         gcs = Address(host=ports.DEFAULT_HOST, port=ports.GCS_PORT)
     scenario, run_dir, resolved = prepare(scenario_path, overrides or {}, out, gcs=gcs)
