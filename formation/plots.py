@@ -1,6 +1,6 @@
 """The paper's Figures 4-9 for one run, as PNG files in its run directory.
 
-One function per figure; each takes the arrays ``formation.metrics`` reads
+One function per figure; each takes the arrays ``formation.run_records`` reads
 and returns the path it wrote. Figures are built on matplotlib's ``Figure``
 with an Agg canvas, never through pyplot: no global figure registry to leak
 into and no process-wide backend to switch, so plotting works headless and
@@ -21,7 +21,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from companion.core import desired_path
-from formation.metrics import FloatArray, StatusSeries, Truth, position_errors
+from formation.metrics import position_errors
+from formation.run_records import FloatArray, StatusSeries, Truth
 from formation.scenario import Scenario, companion_config
 
 TRAJECTORIES_FILE = "trajectories_3d.png"

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from formation.config_loading import ConfigError
-from formation.metrics import split_tlog
+from formation.run_records import split_tlog
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
 
