@@ -319,15 +319,49 @@ def test_mode_change_and_back_is_acknowledged_announced_and_shown(gcs: Gcs) -> N
         assert main_mode_of(beats[-1].custom_mode) == mode
 
 
+MARKER_NED_M_S2 = (0.375, -0.625, 0.125)
+"""An acceleration no companion commands, exact in float32: an echo of it is ours."""
+
+
+def echoes_while_sending(gcs: Gcs, msg: Any, seconds: float = 1.0) -> list[Any]:
+    """UAV 4's POSITION_TARGET_LOCAL_NED (the active setpoint) while ``msg`` goes out
+    every 2 ms: its companion sends one a step (10 ms), so a setpoint the plant takes
+    is the active one at most of the steps."""
+    echoes = []
+    last_sent = -math.inf
+    deadline = time.monotonic() + seconds
+    while (now := time.monotonic()) < deadline:
+        if now - last_sent >= 0.002:
+            gcs.send(msg)
+            last_sent = now
+        echo = gcs.conn.recv_match(type="POSITION_TARGET_LOCAL_NED", blocking=True, timeout=0.002)
+        if echo is not None and echo.get_srcSystem() == 4:
+            echoes.append(echo)
+    return echoes
+
+
+def is_marker(echo: Any) -> bool:
+    return (echo.afx, echo.afy, echo.afz) == MARKER_NED_M_S2
+
+
 def test_unsupported_setpoints_are_not_obeyed(gcs: Gcs) -> None:
-    before = gcs.wait("POSITION_TARGET_LOCAL_NED", get_srcSystem=4)
-    bad = accel_setpoint_message(0, 4, 1, (5.0, 5.0, 5.0))
+    gcs.wait("POSITION_TARGET_LOCAL_NED", get_srcSystem=4, type_mask=TYPE_MASK_ACCEL_ONLY)
+    echo_id = mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED
+    accepted = mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.command(4, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, echo_id, 20_000).result == accepted
+    bad = accel_setpoint_message(0, 4, 1, MARKER_NED_M_S2)
     bad.type_mask = 0  # position + velocity + acceleration: not honoured
-    for _ in range(20):
-        gcs.send(bad)
-    after = [m for m in gcs.collect(1.0, ["POSITION_TARGET_LOCAL_NED"]) if m.get_srcSystem() == 4]
-    assert all(m.type_mask == TYPE_MASK_ACCEL_ONLY for m in [before, *after])
-    assert all(not math.isclose(m.afx, 5.0) or not math.isclose(m.afy, 5.0) for m in after)
+    try:
+        refused = echoes_while_sending(gcs, bad)
+        # The same setpoint with the supported mask: the probe does see a stranger's
+        # setpoint take over (UAV 4's companion takes it back within a step).
+        obeyed = echoes_while_sending(gcs, accel_setpoint_message(0, 4, 1, MARKER_NED_M_S2))
+    finally:
+        assert gcs.command(4, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, echo_id, 0).result == accepted
+    assert len(refused) >= 20 and len(obeyed) >= 20, (len(refused), len(obeyed))  # ~50 each
+    assert sum(map(is_marker, obeyed)) >= 0.2 * len(obeyed)
+    assert not any(map(is_marker, refused))
+    assert {m.type_mask for m in refused + obeyed} == {TYPE_MASK_ACCEL_ONLY}
 
 
 def test_ping_and_timesync_are_answered(gcs: Gcs) -> None:
@@ -344,8 +378,11 @@ def test_ping_and_timesync_are_answered(gcs: Gcs) -> None:
 
 
 def test_the_run_keeps_flying_through_all_of_this(gcs: Gcs, live: LiveRun) -> None:
-    statuses = gcs.collect(2.0, ["FORMATION_STATUS"])
-    states = Counter(m.state for m in statuses if m.get_srcSystem() != 1)
+    statuses = by_system(gcs.collect(2.0, ["FORMATION_STATUS"]))
+    for sysid in SYSIDS:  # each companion steps at 100 Hz
+        assert len(statuses[sysid]) >= 50, f"UAV {sysid}: {len(statuses[sysid])} statuses in 2 s"
+    assert {m.state for m in statuses[1]} == {mavlink.FORMATION_STATE_LEADER}
+    states = Counter(m.state for sysid in SYSIDS[1:] for m in statuses[sysid])
     # A pause of the machine (up to 100 ms here) can make a follower coast for a moment.
     assert states[mavlink.FORMATION_STATE_TRACKING] >= 0.9 * sum(states.values())
     assert states[mavlink.FORMATION_STATE_LOST] == 0
