@@ -113,6 +113,17 @@ class VehicleLimits(Model):
     """Speed of level flight before the reference is seen and after it is lost."""
 
 
+class EngagementConfig(Model):
+    """When the companion takes control of its vehicle (again)."""
+
+    reengage_after_failsafe: bool = False
+    """After the autopilot's setpoint-loss failsafe (its HEARTBEAT in another mode with
+    ``MAV_STATE_CRITICAL``, as PX4 reports a failsafe), ask for offboard again. Never after
+    a mode change by someone else (a ground station's: the pilot wins)."""
+    retry_s: float = Field(default=1.0, gt=0)
+    """A mode or arming request not acknowledged is repeated this often (vehicle time)."""
+
+
 class CompanionNetwork(Model):
     autopilot: Address = Field(
         default_factory=lambda: Address(host=ports.DEFAULT_HOST, port=ports.LINK_BASE_PORT)
@@ -142,6 +153,7 @@ class CompanionConfig(Model):
     """Answer every telemetry step with exactly one setpoint stamped with its time."""
     engage: bool = True
     """Ask the autopilot for offboard mode and arming until it acknowledges."""
+    engagement: EngagementConfig = Field(default_factory=EngagementConfig)
     limits: VehicleLimits = Field(default_factory=VehicleLimits)
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)

@@ -285,8 +285,11 @@ class FormationController:
         ref_pos_ned_m: Vec3,
         ref_vel_ned_m_s: Vec3,
         offset_ned_m: Vec3,
+        periods: int = 1,
     ) -> ControlOutput:
-        """One control step of dt: outer loop, inner references, sliding-mode inputs."""
+        """One control step of ``periods`` dt (more than one when steps were missed: a
+        lost or late telemetry datagram): outer loop, inner references, sliding-mode
+        inputs."""
         g = self._gains
         error, u = outer_loop_u(
             own_pos_ned_m, ref_pos_ned_m, ref_vel_ned_m_s, offset_ned_m, g.a_m_s, g.rho_per_m
@@ -297,9 +300,9 @@ class FormationController:
         self._held_chi_rad = chi_d
         self._held_gamma_rad = gamma_d
 
-        v_d_dot = self._speed_diff.step(v_d)
-        chi_d_dot = self._chi_diff.step(chi_d)
-        gamma_d_dot = self._gamma_diff.step(gamma_d)
+        v_d_dot = self._speed_diff.step(v_d, periods)
+        chi_d_dot = self._chi_diff.step(chi_d, periods)
+        gamma_d_dot = self._gamma_diff.step(gamma_d, periods)
 
         s_v = own_speed_m_s - v_d
         s_gamma = own_gamma_rad - gamma_d
@@ -350,6 +353,7 @@ def step_leader(
     own_speed_m_s: float,
     own_chi_rad: float,
     own_gamma_rad: float,
+    periods: int = 1,
 ) -> ControlOutput:
     """Leader mode: the reference is the desired path and its exact derivative, no offset."""
     point = path.at(time_s)
@@ -361,4 +365,5 @@ def step_leader(
         point.pos_ned_m,
         point.vel_ned_m_s,
         (0.0, 0.0, 0.0),
+        periods,
     )

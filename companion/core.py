@@ -78,6 +78,8 @@ REBOOT_BACKWARDS_MS = 1000
 TRACKING_TIMEOUT_S = 0.1
 """A reference not measured for longer than this is coasting."""
 HEARTBEAT_PERIOD_S = 1.0
+MAX_PERIODS = 50
+"""Missed control steps the differentiators catch up on (beyond, Ad ** k is ~0)."""
 NAN3 = (math.nan, math.nan, math.nan)
 
 
@@ -150,13 +152,21 @@ class CompanionCore:
         self.own = OwnStateTracker()
         self.controller = FormationController(controller_gains(self.config))
         self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
-        self.engagement = Engagement(self.sysid, self.config.engage)
+        engagement = self.config.engagement
+        self.engagement = Engagement(
+            self.sysid,
+            self.config.engage,
+            engagement.retry_s,
+            engagement.reengage_after_failsafe,
+        )
         self._reference_seen_s: float | None = None
         self._lost = False
         self._answered_ms: int | None = None
         self._pending: list[MavMessage] = []
-        """Lockstep: camera packets wait for the telemetry of their step, so that the
-        pose at their image time is interpolated, not extrapolated."""
+        """Lockstep: camera packets wait for the telemetry of their step (or a later one),
+        so that the pose at their image time is interpolated, not extrapolated."""
+        self._waited: set[int] = set()
+        """Ids of pending packets kept past a step, waiting for telemetry that covers them."""
         self._last_step_s: float | None = None
         self._telemetry_now_s: float | None = None
         self._last_control_now_s: float | None = None
@@ -339,18 +349,31 @@ class CompanionCore:
         assert own is not None
         clock = self._solve_clock
         started = clock() if clock else 0.0
+        waiting = []
         for msg in self._pending:
-            if self._last_step_s is not None and msg.time_usec / 1e6 <= self._last_step_s:
+            image_time_s = msg.time_usec / 1e6
+            if time_s < image_time_s <= time_s + FUTURE_IMAGE_TOLERANCE_S:
+                # Telemetry lags the camera (a slow downlink): wait for a pose to
+                # interpolate rather than extrapolate a chattering attitude.
+                waiting.append(msg)
+                continue
+            late = self._last_step_s is not None and image_time_s <= self._last_step_s
+            if late and id(msg) not in self._waited:
                 # Its step is already answered: a run repeats only if this stays at 0.
                 self.counters["camera_late_for_its_step"] += 1
             self._measure(msg, time_s)
-        self._pending.clear()
+        self._pending = waiting
+        self._waited = {id(msg) for msg in waiting}
+        last_step_s = self._last_step_s
         self._last_step_s = time_s
+        periods = 1
+        if last_step_s is not None:
+            periods = min(MAX_PERIODS, max(1, round((time_s - last_step_s) / self.period_s)))
         state = self._reference_state(time_s)
         estimate: NeighbourEstimate | None = None
         output: ControlOutput | None = None
         if self.path is not None:
-            output = step_leader(self.controller, self.path, time_s, *_own(own))
+            output = step_leader(self.controller, self.path, time_s, *_own(own), periods)
             point = self.path.at(time_s)
             ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
         elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
@@ -358,7 +381,9 @@ class CompanionCore:
             estimate = self.estimator.predicted(max(time_s, estimator_time))
             assert estimate is not None
             ref_pos, ref_vel = estimate.pos_ned_m, estimate.vel_ned_m_s
-            output = self.controller.step(*_own(own), ref_pos, ref_vel, self.config.offset_ned_m)
+            output = self.controller.step(
+                *_own(own), ref_pos, ref_vel, self.config.offset_ned_m, periods
+            )
         else:
             ref_pos = ref_vel = NAN3
         if output is not None:
@@ -435,6 +460,7 @@ class CompanionCore:
             "sysid": self.sysid,
             "setpoints_sent": self.setpoints_sent,
             "commands_sent": self.engagement.commands_sent,
+            "reengagements": self.engagement.reengagements,
             "engaged": self.engagement.engaged,
             "estimator": {
                 "accepted": e.accepted,
@@ -444,6 +470,7 @@ class CompanionCore:
                 "reinitialisations": e.reinitialisations,
             },
             "telemetry_refused": self.own.refused,
+            "telemetry_out_of_order": self.own.out_of_order,
             "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),

@@ -96,10 +96,24 @@ def transition_matrix(
 class SecondOrderDifferentiator:
     """Stateful Eq. (11) differentiator stepped at its fixed dt."""
 
-    __slots__ = ("_a11", "_a12", "_a21", "_a22", "_angle", "_fresh", "_init_first", "_x1", "_x2")
+    __slots__ = (
+        "_a11",
+        "_a12",
+        "_a21",
+        "_a22",
+        "_angle",
+        "_fresh",
+        "_init_first",
+        "_powers",
+        "_x1",
+        "_x2",
+    )
 
     def __init__(self, params: DifferentiatorParams, *, angle: bool = False) -> None:
         (self._a11, self._a12), (self._a21, self._a22) = transition_matrix(params)
+        self._powers: dict[int, tuple[float, float, float, float]] = {
+            1: (self._a11, self._a12, self._a21, self._a22)
+        }
         self._angle = angle
         self._init_first = params.initialise_on_first_input
         self._x1 = 0.0
@@ -116,14 +130,31 @@ class SecondOrderDifferentiator:
         """Derivative estimate, input unit per second."""
         return self._x2
 
+    def _power(self, periods: int) -> tuple[float, float, float, float]:
+        if periods < 1:
+            raise ValueError("periods must be at least 1")
+        powers = self._powers  # Ad ** 1 .. Ad ** len(powers), filled as needed
+        a11, a12, a21, a22 = powers[1]
+        while periods not in powers:
+            b11, b12, b21, b22 = powers[len(powers)]
+            powers[len(powers) + 1] = (
+                b11 * a11 + b12 * a21,
+                b11 * a12 + b12 * a22,
+                b21 * a11 + b22 * a21,
+                b21 * a12 + b22 * a22,
+            )
+        return powers[periods]
+
     def reset(self) -> None:
         """Back to the initial state, as if no input had been seen."""
         self._x1 = 0.0
         self._x2 = 0.0
         self._fresh = True
 
-    def step(self, n: float) -> float:
-        """Advance one dt with the input n held; returns the derivative estimate x2."""
+    def step(self, n: float, periods: int = 1) -> float:
+        """Advance ``periods`` dt (a controller that missed steps) with the input n held;
+        returns the derivative estimate x2. Exact for the held input: the error state
+        evolves by ``Ad ** periods``."""
         if self._fresh:
             self._fresh = False
             if self._init_first:
@@ -132,7 +163,11 @@ class SecondOrderDifferentiator:
         if self._angle:
             e = wrap_pi(e)
         x2 = self._x2
-        x1 = n + self._a11 * e + self._a12 * x2
-        self._x2 = self._a21 * e + self._a22 * x2
+        if periods == 1:
+            a11, a12, a21, a22 = self._a11, self._a12, self._a21, self._a22
+        else:
+            a11, a12, a21, a22 = self._power(periods)
+        x1 = n + a11 * e + a12 * x2
+        self._x2 = a21 * e + a22 * x2
         self._x1 = wrap_pi(x1) if self._angle else x1
         return self._x2

@@ -6,8 +6,11 @@ stream comes first (an autopilot refuses offboard without one), then
 A request is repeated every ``retry_s`` (with the MAVLink ``confirmation``
 counter) until a ``COMMAND_ACK`` says ACCEPTED, or until the vehicle's
 HEARTBEAT shows the request already fulfilled. Once both are done the
-companion does not take control again by itself: after a failsafe or a
-ground station's mode change, control returns only when someone commands it.
+companion does not take control again by itself after a ground station's
+mode change: control returns only when someone commands it (the pilot
+wins). After the autopilot's own setpoint-loss failsafe -- a HEARTBEAT in
+another mode with ``MAV_STATE_CRITICAL``, as PX4 reports a failsafe -- it
+asks for offboard again if ``reengage_after_failsafe`` is set.
 """
 
 from __future__ import annotations
@@ -30,9 +33,17 @@ class _Request:
 
 
 class Engagement:
-    def __init__(self, sysid: int, enabled: bool, retry_s: float = 1.0) -> None:
+    def __init__(
+        self,
+        sysid: int,
+        enabled: bool,
+        retry_s: float = 1.0,
+        reengage_after_failsafe: bool = False,
+    ) -> None:
         self.sysid = sysid
         self.retry_s = retry_s
+        self.reengage_after_failsafe = reengage_after_failsafe
+        self.reengagements = 0
         offboard = _Request(
             mavlink.MAV_CMD_DO_SET_MODE,
             (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, float(MainMode.OFFBOARD), 0.0),
@@ -50,6 +61,13 @@ class Engagement:
         offboard, arm = self._requests
         if main_mode_of(int(msg.custom_mode)) == MainMode.OFFBOARD:
             offboard.done = True
+        elif (
+            self.reengage_after_failsafe
+            and self.engaged
+            and msg.system_status == mavlink.MAV_STATE_CRITICAL
+        ):
+            offboard.done = False
+            self.reengagements += 1
         if int(msg.base_mode) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
             arm.done = True
 

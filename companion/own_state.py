@@ -42,12 +42,18 @@ class OwnStateTracker:
         self._history: deque[tuple[float, OwnState]] = deque(maxlen=history)
         self.latest: OwnState | None = None
         self.refused = 0
+        self.out_of_order = 0
+        """Telemetry older than what was already taken (a link that reorders): dropped, a
+        stale sample being worse than none."""
 
     def on_local_position(self, msg: MavMessage) -> OwnState | None:
         """Take a LOCAL_POSITION_NED; one with a non-finite field is refused (None, and
         ``refused`` counts it): a NaN would otherwise reach every later setpoint."""
         if not _finite(msg, ("x", "y", "z", "vx", "vy", "vz")):
             self.refused += 1
+            return None
+        if _older(msg, self._position):
+            self.out_of_order += 1
             return None
         self._position = msg
         return self._refresh()
@@ -57,6 +63,9 @@ class OwnStateTracker:
         fields = ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
         if not _finite(msg, fields):
             self.refused += 1
+            return None
+        if _older(msg, self._attitude):
+            self.out_of_order += 1
             return None
         self._attitude = msg
         return self._refresh()
@@ -111,6 +120,12 @@ class OwnStateTracker:
             float(att.yawspeed) * math.cos(g) - float(att.rollspeed) * math.sin(g),
             float(att.pitchspeed),
         )
+
+
+def _older(msg: MavMessage, latest: MavMessage | None) -> bool:
+    """``msg`` is stamped before ``latest`` (an autopilot restart, whose stamps start
+    again from zero, is the caller's to detect first)."""
+    return latest is not None and int(msg.time_boot_ms) < int(latest.time_boot_ms)
 
 
 def _finite(msg: MavMessage, fields: tuple[str, ...]) -> bool:

@@ -76,8 +76,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
             config,
             out,
             lockstep=args.lockstep,
-            progress=sys.stdout if args.progress else None,
+            progress=sys.stdout if args.progress or args.supervised else None,
             stop_check=ParentWatch(args.parent_pid).orphaned,
+            control_fd=sys.stdin.fileno() if args.supervised else None,
         )
         return runner.run()
     except PlantStartError as exc:
@@ -240,6 +241,12 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--out", metavar="DIR", help="run directory (default runs/NAME-plant)")
     plant.add_argument("--gcs", metavar="udpout:HOST:PORT", help="ground-station link")
     plant.add_argument("--progress", action="store_true", help="print progress lines")
+    plant.add_argument(
+        "--supervised",
+        action="store_true",
+        help="print process events on stdout and read 'died SYSID [RESTART_AFTER_S]' on stdin "
+        "(formation run's supervision)",
+    )
     _add_overrides(plant)
     _add_parent_pid(plant)
     plant.set_defaults(func=cmd_plant)

@@ -3,9 +3,11 @@ core per UAV, wired datagram for datagram the way the UDP runners wire them.
 
 Lockstep only: every step the plant's camera datagrams go to their
 companions first, then its telemetry; each companion's answer goes back
-before the plant steps. The result is the same truth trace a networked
-lockstep run gives, so tests can fly whole scenarios deterministically and
-the benchmark can compare the networked run with this one.
+before the plant steps. A scripted ``companion_kill`` drops that companion
+core, a ``companion_restart`` makes a new one, as ``formation run`` does with
+processes. The result is the same truth trace a networked lockstep run
+gives, so tests can fly whole scenarios deterministically and the benchmark
+can compare the networked run with this one.
 """
 
 from __future__ import annotations
@@ -23,23 +25,36 @@ class InMemoryFormation:
     plant: PlantCore
     companions: dict[int, CompanionCore]
     """By vehicle index; UAVs without a companion are absent."""
+    scenario: Scenario
+    solve_clock: Callable[[], float] | None = None
 
     @classmethod
     def from_scenario(
         cls, scenario: Scenario, solve_clock: Callable[[], float] | None = None
     ) -> InMemoryFormation:
         plant = PlantCore(plant_config(scenario))
-        companions = {
-            i: CompanionCore(companion_config(scenario, v.sysid, lockstep=True), solve_clock)
-            for i, v in enumerate(scenario.vehicles)
-            if v.companion
-        }
-        formation = cls(plant, companions)
-        for i, companion in companions.items():
-            companion.handle_timer(0.0)  # its first HEARTBEAT introduces it to the plant
-            formation._to_plant(i, companion)
+        formation = cls(plant, {}, scenario, solve_clock)
+        for i, v in enumerate(scenario.vehicles):
+            if v.companion:
+                formation._start_companion(i)
         plant.start()
+        formation._process_events()
         return formation
+
+    def _start_companion(self, index: int) -> None:
+        sysid = self.scenario.vehicles[index].sysid
+        config = companion_config(self.scenario, sysid, lockstep=True)
+        companion = CompanionCore(config, self.solve_clock)
+        self.companions[index] = companion
+        companion.handle_timer(0.0)  # its first HEARTBEAT introduces it to the plant
+        self._to_plant(index, companion)
+
+    def _process_events(self) -> None:
+        for event in self.plant.take_process_events():
+            if event.kind == "companion_kill":
+                self.companions.pop(event.index, None)
+            else:
+                self._start_companion(event.index)
 
     def _to_plant(self, index: int, companion: CompanionCore) -> None:
         for data in companion.take_outgoing():
@@ -57,6 +72,7 @@ class InMemoryFormation:
                 companion.receive_link(datagram.data, 0.0)
                 self._to_plant(datagram.index, companion)
         self.plant.step()
+        self._process_events()
 
     def run(self, steps: int | None = None) -> None:
         total = self.plant.config.steps if steps is None else steps

@@ -21,6 +21,7 @@ from companion.config import (
     CompanionConfig,
     CompanionNetwork,
     ControllerConfig,
+    EngagementConfig,
     EstimatorConfig,
     PathConfig,
     VehicleLimits,
@@ -32,12 +33,14 @@ from sitl_plant.config import (
     CameraConfig,
     HomeConfig,
     InitialState,
+    LinksConfig,
     LockstepConfig,
     PlantConfig,
     StartConfig,
     TelemetryConfig,
     VehicleConfig,
 )
+from sitl_plant.events import CompanionKill, CompanionRestart, EventConfig
 
 
 class VehicleDefaults(Model):
@@ -65,6 +68,9 @@ class VehicleEntry(Model):
     camera_host: str | None = None
     """Overrides ``network.companion_host``: where this UAV's companion listens for its
     camera (e.g. its container's name in docker compose)."""
+    links: LinksConfig = Field(default_factory=LinksConfig)
+    """This UAV's channels: the scenario's ``links``, overridden key by key (merged
+    before validation, see ``Scenario``)."""
 
 
 class NetworkConfig(Model):
@@ -80,6 +86,16 @@ class NetworkConfig(Model):
 class MetricsConfig(Model):
     settle_threshold_m: float = Field(default=0.5, gt=0)
     """A UAV has settled once its error stays below this."""
+
+
+class SupervisionConfig(Model):
+    """What ``formation run`` does when a companion process dies unplanned."""
+
+    restart: Literal["never", "on_failure"] = "never"
+    """``on_failure``: start a new companion for that UAV; ``never``: the UAV's autopilot
+    is left to its failsafe, and the run ends with exit status 1."""
+    restart_delay_s: float = Field(default=1.0, ge=0)
+    """Simulation time from the death to the restart."""
 
 
 class Scenario(Model):
@@ -102,6 +118,31 @@ class Scenario(Model):
     home: HomeConfig = Field(default_factory=HomeConfig)
     network: NetworkConfig = Field(default_factory=NetworkConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    links: LinksConfig = Field(default_factory=LinksConfig)
+    """Impairment of every vehicle's channels (``vehicles[i].links`` overrides key by key);
+    ``links.gcs`` also impairs what the ground station sends."""
+    events: tuple[EventConfig, ...] = ()
+    """Scripted camera blackouts, link outages, companion kills and restarts."""
+    supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
+    engagement: EngagementConfig = Field(default_factory=EngagementConfig)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _vehicle_links(cls, data: Any) -> Any:
+        """Each vehicle's ``links`` over the scenario's, key by key."""
+        if not isinstance(data, dict) or not isinstance(data.get("vehicles"), list | tuple):
+            return data
+        defaults = data.get("links")
+        if not isinstance(defaults, dict):
+            return data
+        vehicles = []
+        for entry in data["vehicles"]:
+            if isinstance(entry, dict):
+                own = entry.get("links")
+                links = _merged(defaults, own) if isinstance(own, dict) else defaults
+                entry = {**entry, "links": links}  # noqa: PLW2901
+            vehicles.append(entry)
+        return {**data, "vehicles": tuple(vehicles)}
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
@@ -119,7 +160,29 @@ class Scenario(Model):
             _check_role(i, v, by_sysid, self.path is not None)
         _check_no_cycles(self.vehicles)
         self._check_ports()
+        self._check_events(by_sysid)
         return self
+
+    def _check_events(self, by_sysid: dict[int, int]) -> None:
+        """Events name existing UAVs within the run; a restart follows a kill of the same
+        companion, and a kill finds it alive."""
+        alive = {v.sysid: v.companion for v in self.vehicles}
+        for i, event in sorted(enumerate(self.events), key=lambda e: e[1].t_s):
+            where = f"events[{i}]"
+            if event.uav not in by_sysid:
+                raise ValueError(f"{where}.uav: UAV {event.uav} does not exist")
+            if event.t_s >= self.duration_s:
+                raise ValueError(f"{where}.t_s: {event.t_s:g} is not before duration_s")
+            if isinstance(event, CompanionKill):
+                if not alive[event.uav]:
+                    raise ValueError(f"{where}: UAV {event.uav} has no running companion to kill")
+                alive[event.uav] = False
+            elif isinstance(event, CompanionRestart):
+                if alive[event.uav]:
+                    raise ValueError(
+                        f"{where}: UAV {event.uav}'s companion is running (kill it first)"
+                    )
+                alive[event.uav] = True
 
     def link_port(self, index: int) -> int:
         return self.vehicles[index].link_port or self.network.link_base_port + index
@@ -249,6 +312,7 @@ def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
                 link=Address(host=scenario.network.host, port=scenario.link_port(i)),
                 camera_to=Address(host=scenario.camera_host(i), port=scenario.camera_port(i)),
                 expects_companion=v.companion,
+                links=v.links,
             )
         )
     return PlantConfig(
@@ -263,6 +327,8 @@ def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
         lockstep=scenario.lockstep,
         home=scenario.home,
         gcs=gcs,
+        gcs_inbound=scenario.links.gcs,
+        events=scenario.events,
     )
 
 
@@ -282,6 +348,7 @@ def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> Companio
         control_period_s=scenario.dt_s,
         lockstep=lockstep,
         engage=True,
+        engagement=scenario.engagement,
         limits=scenario.limits(index),
         controller=scenario.controller,
         estimator=scenario.estimator,

@@ -14,6 +14,8 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from mavlink_dialect.config_base import Address, Model, PositiveVec3, SystemId, Vec3
+from sitl_plant.events import EventConfig
+from sitl_plant.impairment import ImpairmentConfig
 
 
 class InitialState(Model):
@@ -33,6 +35,20 @@ class InitialState(Model):
         """``[x, y, z, v, chi, gamma]`` with angles in radians (paper Eq. 1)."""
         x, y, z = self.pos_ned_m
         return (x, y, z, self.v_m_s, math.radians(self.chi_deg), math.radians(self.gamma_deg))
+
+
+class LinksConfig(Model):
+    """Impairment of each channel of one vehicle (default: perfect links)."""
+
+    camera: ImpairmentConfig = Field(default_factory=ImpairmentConfig)
+    """Plant -> companion camera stream."""
+    uplink: ImpairmentConfig = Field(default_factory=ImpairmentConfig)
+    """Companion -> autopilot."""
+    downlink: ImpairmentConfig = Field(default_factory=ImpairmentConfig)
+    """Autopilot -> companion."""
+    gcs: ImpairmentConfig = Field(default_factory=ImpairmentConfig)
+    """Autopilot -> ground station (what the station sends is impaired by the scenario's
+    ``links.gcs``, see ``PlantConfig.gcs_inbound``)."""
 
 
 class VehicleConfig(Model):
@@ -55,6 +71,7 @@ class VehicleConfig(Model):
     """Where the plant sends this vehicle's camera packets (its companion listens)."""
     expects_companion: bool = True
     """In lockstep, wait for this vehicle's companion before the first step."""
+    links: LinksConfig = Field(default_factory=LinksConfig)
 
 
 class CameraConfig(Model):
@@ -170,6 +187,11 @@ class PlantConfig(Model):
     home: HomeConfig = Field(default_factory=HomeConfig)
     gcs: Address | None = None
     """Ground-station link (udpout): the plant sends every vehicle's traffic there."""
+    gcs_inbound: ImpairmentConfig = Field(default_factory=ImpairmentConfig)
+    """What the ground station sends: one datagram may address every vehicle, so it is
+    impaired before it is routed, by the scenario-wide ``links.gcs``."""
+    events: tuple[EventConfig, ...] = ()
+    """Scripted events (``sitl_plant.events``)."""
 
     @model_validator(mode="after")
     def _unique(self) -> PlantConfig:

@@ -18,6 +18,17 @@ ground-station link: what a companion sends that is not addressed to its own
 autopilot is forwarded to the ground station unchanged, and what the ground
 station addresses to a companion (component 191, or 0) is forwarded to it.
 
+Links and events. Every datagram crosses its channel's impairment model
+(``link_layer``) in simulation time: what the plant sends is handed to it
+when sent and goes out at the first step at or after its delivery time; what
+a companion or the station sends is taken when it arrives and handled at
+the step it is delivered (delays are quantised to the step). Scripted
+events (``events``) blind a camera or cut a channel for an interval, and a
+companion dies or starts again at its step: the core then drops what the
+dead companion sends, stops waiting for it, and announces the process event
+for the runner of ``formation run`` to carry out (``take_process_events``).
+Before the first step nothing is impaired: simulation time has not started.
+
 Records -- the truth rows, every valid frame sent or received stamped with
 simulation time, and counters -- are accumulated for the runner to write.
 """
@@ -44,7 +55,9 @@ from mavlink_dialect.telemetry import attitude_fields, local_position_ned_fields
 from sitl_plant.camera import camera_frame
 from sitl_plant.config import PlantConfig
 from sitl_plant.dynamics import rk4_step
+from sitl_plant.events import EventSchedule, ProcessEvent
 from sitl_plant.history import StateHistory
+from sitl_plant.link_layer import GCS_INBOUND, AnswerPredictor, LinkLayer
 from sitl_plant.links import Link
 from sitl_plant.telemetry_messages import Kinematics
 from sitl_plant.vehicle import Vehicle
@@ -53,6 +66,7 @@ _STAMP = struct.Struct(">Q")
 MSG_ID_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_CAMERA_RELATIVE_BEARING = mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING
+MSG_ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 TRUTH_COLUMNS = (
     "t_s",
     "sysid",
@@ -80,6 +94,10 @@ class Channel(enum.Enum):
     """Vehicle ``index``'s camera stream (to its configured camera address)."""
     GCS = "gcs"
     """The ground-station link (``index`` is unused, 0)."""
+
+
+_LINK_OF = {Channel.LINK: "downlink", Channel.CAMERA: "camera", Channel.GCS: "gcs"}
+"""The impaired channel (``sitl_plant.events.LinkName``) of each outgoing channel."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,8 +131,22 @@ class PlantCore:
         self.gcs_enabled = config.gcs is not None
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self.peer_heard = [False] * n
-        self.answered: set[int] = set()
+        self.owed: list[set[int]] = [set() for _ in range(n)]
+        """Lockstep: setpoint stamps each companion owes the current step."""
         self.missed: set[int] = set()
+        self.schedule = EventSchedule(config.events, [v.sysid for v in self.vehicles], self.dt_s)
+        self.links = LinkLayer(config, self.schedule)
+        self.predictors = [AnswerPredictor(v.sysid) for v in self.vehicles]
+        self.arrival_codecs = [MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID) for v in self.vehicles]
+        """Impaired uplinks: what arrives is read once for the lockstep barrier, before
+        the link decides its fate (this codec's error counts mean nothing)."""
+        self.dead: set[int] = set()
+        """Vehicles whose companion process is dead: what still comes from it is dropped."""
+        self.rejoining: set[int] = set()
+        """Vehicles whose new companion process has not been heard yet."""
+        self._restarts: dict[int, list[int]] = {}
+        """Restarts asked for by the runner (``companion_died``): step -> vehicle indices."""
+        self.process_events: list[ProcessEvent] = []
         self.frame_index = 0
         self.counters: Counter[str] = Counter()
         self.outgoing: list[Datagram] = []
@@ -164,6 +196,7 @@ class PlantCore:
     def step(self) -> None:
         """Advance the world by one step."""
         t = self.time_s
+        self._deliver_inbound()
         accel = []
         for vehicle, k in zip(self.vehicles, self._kinematics, strict=True):
             vehicle.tick(k)
@@ -177,7 +210,8 @@ class PlantCore:
         self.state = rk4_step(self.state, self.applied, self.v_min_m_s, self.dt_s)
         self.step_index += 1
         self.history.push(self.step_index, self.state)
-        self.answered.clear()
+        for owed in self.owed:
+            owed.clear()
         self._kinematics = self._compute_kinematics()
         self._emit_step_outputs()
 
@@ -192,9 +226,14 @@ class PlantCore:
         """
         return [
             i
-            for i, heard in enumerate(self.peer_heard)
-            if heard and i not in self.answered and i not in self.missed
+            for i, owed in enumerate(self.owed)
+            if owed and i not in self.missed and i not in self.dead and i not in self.rejoining
         ]
+
+    def rejoin_pending(self) -> list[int]:
+        """Vehicles whose restarted companion the plant waits for before it steps on
+        (in lockstep, so that the new process joins at the same step in every run)."""
+        return sorted(self.rejoining)
 
     def mark_missed(self, indices: list[int]) -> None:
         """The step proceeds without these vehicles' setpoints (counted)."""
@@ -207,21 +246,83 @@ class PlantCore:
     # -- input --------------------------------------------------------------
 
     def receive_link(self, index: int, data: bytes) -> int:
-        """A datagram on vehicle ``index``'s companion link; returns its valid message count."""
+        """A datagram on vehicle ``index``'s companion link; returns its valid message count
+        (as it arrived: the uplink may still lose or delay it)."""
+        if index in self.dead:
+            self.counters["uplink_from_dead_companion"] += 1
+            return 0
+        pipe = self.links.pipe("uplink", index) if self.started else None
+        if pipe is None:
+            if self.started:
+                self.links.counted("uplink", index)
+            return self._deliver_link(index, data)
+        arrived = self.arrival_codecs[index].decode(data).messages
+        for msg in arrived:
+            if msg.get_msgId() == MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+                self._answer(index, int(msg.time_boot_ms))
+        if arrived:
+            self._heard(index)
+        pipe.send(data, self.time_s, outage=self.schedule.out("uplink", index, self.step_index))
+        for delivered in pipe.deliver(self.time_s):
+            self._deliver_link(index, delivered)
+        return len(arrived)
+
+    def _deliver_inbound(self) -> None:
+        """Datagrams from companions and the station that are due at this step."""
+        t = self.time_s
+        for (link, index), pipe in self.links.pipes.items():
+            if link == "uplink":
+                for data in pipe.deliver(t):
+                    if index not in self.dead:
+                        self._deliver_link(index, data)
+            elif link == GCS_INBOUND:
+                for data in pipe.deliver(t):
+                    self._deliver_gcs(data)
+
+    def _deliver_link(self, index: int, data: bytes) -> int:
         decoded = self.link_codecs[index].decode(data)
         self._count_errors("link", decoded.errors)
         vehicle = self.vehicles[index]
         for msg in decoded.messages:
             self.tlog.append(self._stamp + msg.get_msgbuf())
             self._handle_from_companion(vehicle, msg)
-        if decoded.messages and not self.peer_heard[index]:
-            self.peer_heard[index] = True
-            if self.started:  # the current step's telemetry went to nobody
-                self._emit_link_telemetry(vehicle, self._kinematics[index])
+        if decoded.messages:
+            self._heard(index)
         return len(decoded.messages)
 
+    def _heard(self, index: int) -> None:
+        if self.peer_heard[index] and index not in self.rejoining:
+            return
+        self.peer_heard[index] = True
+        if index in self.rejoining:
+            self.rejoining.discard(index)
+            self.predictors[index].reset()
+            self.counters["companions_rejoined"] += 1
+        if self.started:  # the current step's telemetry went to nobody
+            self._emit_link_telemetry(self.vehicles[index], self._kinematics[index])
+
+    def _answer(self, index: int, stamp_ms: int) -> None:
+        """Lockstep: a setpoint stamped ``stamp_ms`` arrived from vehicle ``index``'s companion."""
+        owed = self.owed[index]
+        if stamp_ms in owed:
+            owed.discard(stamp_ms)
+            self.missed.discard(index)
+
     def receive_gcs(self, data: bytes) -> int:
-        """A datagram from the ground station; returns its valid message count."""
+        """A datagram from the ground station; returns its valid message count (as it
+        arrived: the link may still lose or delay it)."""
+        pipe = self.links.pipe(GCS_INBOUND, 0) if self.started else None
+        if pipe is None:
+            if self.started:
+                self.links.counted(GCS_INBOUND, 0)
+            return self._deliver_gcs(data)
+        pipe.send(data, self.time_s)
+        count = 0
+        for delivered in pipe.deliver(self.time_s):
+            count += self._deliver_gcs(delivered)
+        return count
+
+    def _deliver_gcs(self, data: bytes) -> int:
         decoded = self.gcs_decoder.decode(data)
         self._count_errors("gcs", decoded.errors)
         for msg in decoded.messages:
@@ -244,14 +345,12 @@ class PlantCore:
                 vehicle.refuse_wrong_target()
                 return
             vehicle.take_setpoint(msg, self.time_s)
-            if msg.time_boot_ms == self.time_boot_ms:
-                self.answered.add(vehicle.index)
-                self.missed.discard(vehicle.index)
+            self._answer(vehicle.index, int(msg.time_boot_ms))
             return
         if for_autopilot:
             self._handle_for_autopilot(vehicle, msg, Link.COMPANION)
         elif targets is None or targets[0] != vehicle.sysid:
-            self._forward_to_gcs(msg)
+            self._forward_to_gcs(vehicle.index, msg)
         self._drain_outbox(vehicle)
 
     def _handle_from_gcs(self, msg: MavMessage) -> None:
@@ -278,13 +377,13 @@ class PlantCore:
         elif not vehicle.service(msg, link, self._kinematics[vehicle.index]):
             self.counters[f"ignored_{msg_type.lower()}"] += 1
 
-    def _forward_to_gcs(self, msg: MavMessage) -> None:
+    def _forward_to_gcs(self, index: int, msg: MavMessage) -> None:
         if self.gcs_enabled:
-            self.outgoing.append(Datagram(Channel.GCS, 0, bytes(msg.get_msgbuf())))
+            self._through(Channel.GCS, index, bytes(msg.get_msgbuf()))
 
     def _forward_to_companion(self, index: int, msg: MavMessage) -> None:
         if self.peer_heard[index]:
-            self.outgoing.append(Datagram(Channel.LINK, index, bytes(msg.get_msgbuf())))
+            self._through(Channel.LINK, index, bytes(msg.get_msgbuf()))
 
     # -- output -----------------------------------------------------------------
 
@@ -303,7 +402,7 @@ class PlantCore:
                 gcs_frames += self._encoded(self.gcs_codecs[vehicle.index], [msg])
         vehicle.outbox.clear()
         self._send(Channel.LINK, vehicle.index, link_frames)
-        self._send(Channel.GCS, 0, gcs_frames)
+        self._send(Channel.GCS, vehicle.index, gcs_frames)
 
     def _encoded(self, codec: MavCodec, messages: list[MavMessage]) -> list[bytes]:
         """Frames of ``messages``; one whose values do not fit its fields (what a peer's
@@ -317,15 +416,47 @@ class PlantCore:
         return frames
 
     def _send(self, channel: Channel, index: int, frames: list[bytes]) -> None:
+        """Frames the plant says on a channel: logged as sent, then onto the link
+        (``index`` is the vehicle's, also on the ground-station channel)."""
         if not frames:
             return
         stamp = self._stamp
         self.tlog.extend(stamp + frame for frame in frames)
-        self.outgoing.append(Datagram(channel, index, b"".join(frames)))
+        self._through(channel, index, b"".join(frames))
+
+    def _through(self, channel: Channel, index: int, data: bytes) -> None:
+        link = _LINK_OF[channel]
+        pipe = self.links.pipe(link, index) if self.started else None
+        if pipe is None:
+            if self.started:
+                self.links.counted(link, index)
+            self.outgoing.append(Datagram(channel, index, data))
+            return
+        pipe.send(data, self.time_s, outage=self.schedule.out(link, index, self.step_index))
+        self._release(channel, index)
+
+    def _release(self, channel: Channel, index: int) -> None:
+        """What an impaired channel delivers by now."""
+        pipe = self.links.pipes.get((_LINK_OF[channel], index))
+        if pipe is None:
+            return
+        for data in pipe.deliver(self.time_s):
+            if channel is Channel.LINK:
+                stamp = self.predictors[index].delivered(data)
+                if stamp is not None:
+                    self.owed[index].add(stamp)
+            self.outgoing.append(Datagram(channel, index, data))
 
     def _emit_step_outputs(self) -> None:
+        self._process_events()
+        n = len(self.vehicles)
+        for i in range(n):
+            self._release(Channel.CAMERA, i)
         self._emit_camera_frame()
         step = self.step_index
+        for i in range(n):
+            self._release(Channel.LINK, i)
+            self._release(Channel.GCS, i)
         for vehicle, k in zip(self.vehicles, self._kinematics, strict=True):
             i = vehicle.index
             if self.peer_heard[i]:
@@ -333,7 +464,7 @@ class PlantCore:
             if self.gcs_enabled:
                 codec = self.gcs_codecs[i]
                 messages = vehicle.telemetry(Link.GCS, step, k, self.boot_unix_us)
-                self._send(Channel.GCS, 0, self._encoded(codec, messages))
+                self._send(Channel.GCS, i, self._encoded(codec, messages))
 
     def _emit_link_telemetry(self, vehicle: Vehicle, k: Kinematics) -> None:
         codec = self.link_codecs[vehicle.index]
@@ -345,6 +476,8 @@ class PlantCore:
         frames.append(codec.encode_fields(MSG_ID_LOCAL_POSITION_NED, *position))
         frames.append(codec.encode_fields(MSG_ID_ATTITUDE, *attitude))
         self._send(Channel.LINK, vehicle.index, frames)
+        if self.links.pipe("downlink", vehicle.index) is None:
+            self.owed[vehicle.index].add(ms)  # else the predictor says what is owed
 
     def _camera_due(self) -> bool:
         rate = self.config.camera.rate_hz * self.dt_s
@@ -365,7 +498,11 @@ class PlantCore:
         time_usec = round(image_time_s * 1e6)
         frames: dict[int, list[bytes]] = {}
         detected_flag = mavlink.FORMATION_CAMERA_FLAGS_DETECTED
+        schedule = self.schedule
         for d in detections:
+            if schedule.any and schedule.blind(d.observer, self.step_index):
+                self.counters["camera_blackout_detections"] += 1
+                continue
             frame = self.camera_codecs[d.observer].encode_fields(
                 MSG_ID_CAMERA_RELATIVE_BEARING,
                 time_usec,
@@ -384,6 +521,38 @@ class PlantCore:
             self._send(Channel.CAMERA, index, observer_frames)
         self.frame_index += 1
 
+    # -- companion processes ------------------------------------------------------
+
+    def companion_died(self, index: int, restart_after_s: float | None = None) -> None:
+        """The runner saw vehicle ``index``'s companion die; with ``restart_after_s`` it
+        wants a ``companion_restart`` announced that much simulation time later."""
+        if index not in self.dead:
+            self.dead.add(index)
+            self.rejoining.discard(index)
+            self.counters["companions_died"] += 1
+        if restart_after_s is not None:
+            step = self.step_index + max(1, math.ceil(restart_after_s / self.dt_s - 1e-9))
+            self._restarts.setdefault(step, []).append(index)
+
+    def take_process_events(self) -> list[ProcessEvent]:
+        out, self.process_events = self.process_events, []
+        return out
+
+    def _process_events(self) -> None:
+        step = self.step_index
+        due = list(self.schedule.process_events(step)) if self.schedule.any else []
+        due += [ProcessEvent("companion_restart", i, step) for i in self._restarts.pop(step, [])]
+        for event in due:
+            if event.kind == "companion_kill":
+                self.dead.add(event.index)
+                self.rejoining.discard(event.index)
+            elif event.index in self.dead:
+                self.dead.discard(event.index)
+                self.rejoining.add(event.index)
+            else:
+                continue  # a restart of a companion that is alive: nothing to start
+            self.process_events.append(event)
+
     # -- records ----------------------------------------------------------------
 
     def counters_dict(self) -> dict[str, object]:
@@ -396,6 +565,7 @@ class PlantCore:
             "plant": dict(sorted(self.counters.items())),
             "frames_lost": {name: sum(c.frames_lost for c in cs) for name, cs in codecs.items()},
             "vehicles": {str(v.sysid): v.counters.as_dict() for v in self.vehicles},
+            "links": self.links.counters([v.sysid for v in self.vehicles]),
         }
 
 

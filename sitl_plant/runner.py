@@ -6,11 +6,20 @@ streams from one more, and optionally talks to a ground station
 socket). It waits for the expected companions, then steps the core in
 lockstep or in real time until the scenario's duration or SIGINT/SIGTERM,
 and always closes its records.
+
+Supervised (``formation run`` passes ``--supervised``), it also prints the
+core's process events as ``event KIND uav=SYSID t=SECONDS`` lines beside its
+progress lines, and reads lines from its standard input: ``died SYSID
+[RESTART_AFTER_S]`` says that a companion died (the core stops waiting for it
+at once and, with a delay, announces its restart that much simulation time
+later). In lockstep a restarted companion is waited for, as at start-up,
+before the plant steps on.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import select
 import signal
 import socket
@@ -102,6 +111,7 @@ class PlantRunner:
         progress: TextIO | None = None,
         monotonic: Callable[[], float] = time.monotonic,
         stop_check: Callable[[float], bool] | None = None,
+        control_fd: int | None = None,
     ) -> None:
         self.config = config
         self.out_dir = out_dir
@@ -110,6 +120,9 @@ class PlantRunner:
         self.monotonic = monotonic
         self.stop_check = stop_check
         """Asked about once per step with the wall time: True stops the run (e.g. orphaned)."""
+        self.control_fd = control_fd
+        """Where supervision lines come from (``formation run``'s pipe), if supervised."""
+        self._control_buffer = b""
         self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6))
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
         self.camera_to: list[tuple[str, int]] = []
@@ -117,6 +130,8 @@ class PlantRunner:
         name resolves only once its container runs."""
         self.gcs_to = _resolve(config.gcs) if config.gcs else None
         self.counters = {"send_errors": 0, "receive_errors": 0}
+        self._given_up: set[int] = set()
+        """Restarted companions not heard in time: no longer waited for."""
 
     def run(self) -> int:
         sockets = _Sockets(
@@ -160,11 +175,18 @@ class PlantRunner:
             poller.register(sockets.gcs, select.POLLIN)
             fds[sockets.gcs.fileno()] = ("gcs", 0, sockets.gcs)
         poller.register(wake, select.POLLIN)
+        if self.control_fd is not None:
+            os.set_blocking(self.control_fd, False)
+            poller.register(self.control_fd, select.POLLIN)
         core = self.core
 
         def pump(timeout_s: float) -> None:
             for fd, _ in poller.poll(max(0.0, timeout_s) * 1000.0):
                 entry = fds.get(fd)
+                if fd == self.control_fd:
+                    if not self._read_control():
+                        poller.unregister(fd)  # the supervisor is gone: its pipe is closed
+                    continue
                 if entry is None:
                     with contextlib.suppress(BlockingIOError):
                         wake.recv(64)
@@ -178,6 +200,7 @@ class PlantRunner:
         self.camera_to = [_resolve(v.camera_to) for v in self.config.vehicles]
         core.start()
         self._send_all(sockets)
+        self._announce_events()
         self.wall_start_s = self.monotonic()
         last_progress = self.wall_start_s
         total = self.config.steps
@@ -185,6 +208,7 @@ class PlantRunner:
         self.pacer = RealTimePacer(self.config.dt_s, self.wall_start_s)
         while core.step_index < total and not self._stopping(signals):
             if self.lockstep:
+                self._wait_for_rejoin(pump, signals)
                 gate.begin_step(self.monotonic())
                 while (wait := gate.wait_s(core.lockstep_pending(), self.monotonic())) is not None:
                     pump(wait)
@@ -203,6 +227,7 @@ class PlantRunner:
                 break
             core.step()
             self._send_all(sockets)
+            self._announce_events()
             records.drain(core)
             now = self.monotonic()
             if self.progress is not None and now - last_progress >= PROGRESS_PERIOD_S:
@@ -230,6 +255,69 @@ class PlantRunner:
                 )
                 return
             pump(min(remaining, 0.1))
+
+    def _wait_for_rejoin(self, pump: Callable[[float], None], signals: list[int]) -> None:
+        """Lockstep: a restarted companion joins at the step of its restart in every run."""
+        waiting = [i for i in self.core.rejoin_pending() if i not in self._given_up]
+        if not waiting:
+            return
+        deadline = self.monotonic() + self.config.lockstep.startup_timeout_s
+        while not self._stopping(signals):
+            waiting = [i for i in self.core.rejoin_pending() if i not in self._given_up]
+            if not waiting:
+                return
+            if self.monotonic() >= deadline:
+                sysids = ", ".join(str(self.config.vehicles[i].sysid) for i in waiting)
+                print(
+                    f"plant: restarted companion of UAV {sysids} not heard within "
+                    f"{self.config.lockstep.startup_timeout_s:g} s; going on without",
+                    file=sys.stderr,
+                )
+                self._given_up.update(waiting)
+                return
+            pump(min(deadline - self.monotonic(), 0.1))
+
+    # -- supervision --------------------------------------------------------------
+
+    def _read_control(self) -> bool:
+        """Supervision lines on the control pipe; False at its end."""
+        assert self.control_fd is not None
+        try:
+            chunk = os.read(self.control_fd, 4096)
+        except BlockingIOError:
+            return True
+        except OSError:
+            return False
+        if not chunk:
+            return False
+        self._control_buffer += chunk
+        *lines, self._control_buffer = self._control_buffer.split(b"\n")
+        for line in lines:
+            self._control(line.decode("ascii", errors="replace").split())
+        return True
+
+    def _control(self, words: list[str]) -> None:
+        by_sysid = {v.sysid: i for i, v in enumerate(self.config.vehicles)}
+        try:
+            if not words or words[0] != "died" or len(words) not in (2, 3):
+                raise ValueError("expected 'died SYSID [RESTART_AFTER_S]'")
+            index = by_sysid[int(words[1])]
+            delay = float(words[2]) if len(words) == 3 else None
+            if delay is not None and not 0 <= delay < float("inf"):
+                raise ValueError("restart delay must be a finite number >= 0")
+        except (ValueError, KeyError) as exc:
+            print(f"plant: control line {' '.join(words)!r} ignored: {exc}", file=sys.stderr)
+            return
+        self.core.companion_died(index, delay)
+        self._given_up.discard(index)
+
+    def _announce_events(self) -> None:
+        for event in self.core.take_process_events():
+            self._given_up.discard(event.index)
+            if self.progress is not None:
+                sysid = self.config.vehicles[event.index].sysid
+                t = event.step * self.config.dt_s
+                print(f"event {event.kind} uav={sysid} t={t:.3f}", file=self.progress, flush=True)
 
     # -- sockets ------------------------------------------------------------------
 

@@ -64,6 +64,8 @@ class VehicleCounters:
     setpoints_clipped: int = 0
     commands: Counter[str] = field(default_factory=Counter)
     failsafes: int = 0
+    failsafe_intervals_s: list[list[float | None]] = field(default_factory=list)
+    """[start, end] of each setpoint-loss failsafe in simulation time (end None: still on)."""
     lockstep_misses: int = 0
 
     def as_dict(self) -> dict[str, object]:
@@ -73,6 +75,7 @@ class VehicleCounters:
             "setpoints_clipped": self.setpoints_clipped,
             "commands": dict(sorted(self.commands.items())),
             "failsafes": self.failsafes,
+            "failsafe_intervals_s": [list(span) for span in self.failsafe_intervals_s],
             "lockstep_misses": self.lockstep_misses,
         }
 
@@ -171,6 +174,7 @@ class Vehicle:
         if k.time_s - last > self.params.setpoint_timeout_s:
             self.failsafe = True
             self.counters.failsafes += 1
+            self.counters.failsafe_intervals_s.append([k.time_s, None])
             self._event(Event.SETPOINT_LOST, k, severity=mavlink.MAV_SEVERITY_CRITICAL)
 
     def _event(self, event: Event, k: Kinematics, severity: int = mavlink.MAV_SEVERITY_INFO) -> int:
@@ -180,7 +184,9 @@ class Vehicle:
         before = self.flight.mode
         self.flight, result, text = flight_modes.apply(self.flight, event, conditions)
         if event in (Event.SET_POSCTL, Event.SET_OFFBOARD) and result == flight_modes.ACCEPTED:
-            self.failsafe = False  # someone took charge: the failsafe is over
+            if self.failsafe:  # someone took charge: the failsafe is over
+                self.counters.failsafe_intervals_s[-1][1] = k.time_s
+            self.failsafe = False
         if self.flight.mode == MainMode.OFFBOARD and before != MainMode.OFFBOARD:
             self.offboard_since_s = k.time_s
         if text is not None:

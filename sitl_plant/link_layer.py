@@ -1,0 +1,149 @@
+"""The plant's channels as impaired links: which datagrams pass, when, and what it counts.
+
+Every vehicle has four channels (``sitl_plant.events.LinkName``): its camera
+stream, its companion's uplink, its autopilot's downlink and its traffic to
+the ground station; what the station sends is one more. A channel whose
+scenario configures no impairment and no scripted outage has no model at
+all (``pipe`` is None): its datagrams go out at once, only counted, so that
+a perfect world costs nothing. Every other channel has its own
+``LinkImpairment`` with its own random stream, drawn from the scenario's
+seed and the channel's place, so two lockstep runs stay byte-identical
+whatever the other channels do.
+
+Lockstep and the downlink. The plant steps when every companion has answered
+the telemetry it was given. With a perfect downlink that is the telemetry of
+the current step; through an impaired one it is whatever was delivered this
+step -- nothing, an older step, two steps at once, a corrupted frame. The
+plant predicts the answers from what it delivered, by the lockstep contract
+of a companion: one setpoint, stamped with its ``time_boot_ms``, for every
+delivered telemetry datagram whose LOCAL_POSITION_NED and ATTITUDE share a
+stamp that differs from the stamp it answered last, where telemetry older
+than what it already has is dropped (``AnswerPredictor``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID as AUTOPILOT_ID
+from sitl_plant.config import PlantConfig
+from sitl_plant.events import EventSchedule
+from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
+
+VEHICLE_LINKS = ("camera", "uplink", "downlink", "gcs")
+GCS_INBOUND = "gcs_inbound"
+"""Key of what the ground station sends, in ``counters.json``'s ``links``."""
+_STREAM_KEY = 0x4C494E4B
+"""Spawn key of the link streams: independent of the camera's stream (the bare seed)."""
+
+
+def _rng(seed: int, index: int, link: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_STREAM_KEY, index, link)))
+
+
+class LinkLayer:
+    def __init__(self, config: PlantConfig, schedule: EventSchedule) -> None:
+        self.pipes: dict[tuple[str, int], LinkImpairment] = {}
+        self.ideal_sent: dict[tuple[str, int], int] = {}
+        n = len(config.vehicles)
+        for index, vehicle in enumerate(config.vehicles):
+            for code, link in enumerate(VEHICLE_LINKS):
+                self._add(link, index, getattr(vehicle.links, link), config.seed, code, schedule)
+        self._add(GCS_INBOUND, 0, config.gcs_inbound, config.seed, len(VEHICLE_LINKS), schedule, n)
+
+    def _add(
+        self,
+        link: str,
+        index: int,
+        impairment: ImpairmentConfig,
+        seed: int,
+        code: int,
+        schedule: EventSchedule,
+        rng_index: int | None = None,
+    ) -> None:
+        key = (link, index)
+        if impairment.ideal and key not in schedule.outages:
+            self.ideal_sent[key] = 0
+        else:
+            rng = _rng(seed, index if rng_index is None else rng_index, code)
+            self.pipes[key] = LinkImpairment(impairment, rng)
+
+    def pipe(self, link: str, index: int) -> LinkImpairment | None:
+        return self.pipes.get((link, index))
+
+    def counted(self, link: str, index: int) -> None:
+        """A datagram went through a perfect channel."""
+        self.ideal_sent[(link, index)] += 1
+
+    def counters(self, sysids: list[int]) -> dict[str, object]:
+        """``counters.json``'s ``links``: per vehicle (by system id) and channel."""
+        out: dict[str, dict[str, object]] = {str(s): {} for s in sysids}
+        for (link, index), sent in sorted(self.ideal_sent.items()):
+            entry = _ideal_counters(sent)
+            if link == GCS_INBOUND:
+                out[GCS_INBOUND] = entry
+            else:
+                out[str(sysids[index])][link] = entry
+        for (link, index), pipe in sorted(self.pipes.items()):
+            if link == GCS_INBOUND:
+                out[GCS_INBOUND] = pipe.counters()
+            else:
+                out[str(sysids[index])][link] = pipe.counters()
+        return {
+            key: dict(sorted(value.items())) if key != GCS_INBOUND else value
+            for key, value in out.items()
+        }
+
+
+def _ideal_counters(sent: int) -> dict[str, object]:
+    return {
+        "sent": sent,
+        "delivered": sent,
+        "lost_random": 0,
+        "lost_burst": 0,
+        "lost_queue": 0,
+        "lost_outage": 0,
+        "duplicated": 0,
+        "corrupted": 0,
+        "delay_s": dict.fromkeys(("p50", "p99", "max"), 0.0 if sent else None),
+    }
+
+
+class AnswerPredictor:
+    """Which setpoint stamps a lockstep companion owes for the downlink datagrams it got."""
+
+    def __init__(self, sysid: int) -> None:
+        self._codec = MavCodec(0, 0)
+        self._sysid = sysid
+        self.reset()
+
+    def reset(self) -> None:
+        """A new companion process: it has answered nothing yet."""
+        self._position_ms: int | None = None
+        self._attitude_ms: int | None = None
+        self._answered_ms: int | None = None
+
+    def delivered(self, data: bytes) -> int | None:
+        """The stamp the companion answers after ``data``, if it answers (as
+        ``CompanionCore.receive_link``: at most once per datagram, the last new stamp)."""
+        owed = None
+        for msg in self._codec.decode(data).messages:
+            if msg.get_srcSystem() != self._sysid or msg.get_srcComponent() != AUTOPILOT_ID:
+                continue
+            msg_id = msg.get_msgId()
+            if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                self._position_ms = _newest(self._position_ms, int(msg.time_boot_ms))
+            elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+                self._attitude_ms = _newest(self._attitude_ms, int(msg.time_boot_ms))
+            stamp = self._position_ms
+            if stamp is not None and stamp == self._attitude_ms and stamp != self._answered_ms:
+                owed = stamp
+        if owed is not None:
+            self._answered_ms = owed
+        return owed
+
+
+def _newest(latest_ms: int | None, stamp_ms: int) -> int:
+    return stamp_ms if latest_ms is None else max(latest_ms, stamp_ms)
