@@ -5,8 +5,22 @@ It sends to the autopilot's link address from an ephemeral port (MAVLink's
 packets on its camera address, and runs until SIGINT or SIGTERM. At exit it
 writes its counters and latency figures as JSON (``--stats``):
 ``camera_to_setpoint_us`` is the time from a reference camera packet's
-arrival to the departure of the setpoint computed with it, and
-``solve_time_us`` the estimator and controller's share of each step.
+arrival to the departure of the setpoint computed with it,
+``solve_time_us`` the estimator and controller's share of each step, and
+``core_time_us`` the time spent inside the companion core's calls (camera
+and telemetry datagrams in, timers, datagrams out) per setpoint: the step's
+whole computation without the sockets, the same code ``formation bench``
+times in one process.
+
+Arrival is the kernel's receive timestamp of the datagram (``SO_TIMESTAMPNS``,
+read from ``recvmsg``'s ancillary data, on CLOCK_REALTIME), compared with
+``time.time_ns()`` just after the setpoint's ``sendto`` returned. So the
+figure includes the time the datagram waited in the socket and the process's
+wake-up -- in lockstep the camera socket is read only when the step's
+telemetry wakes the companion. Where the platform gives no such timestamp, a
+datagram is timed when ``recvmsg`` returns instead; ``camera_arrival_stamp``
+in the stats says which (``kernel_receive`` or ``recv_return``) and
+``camera_arrival_unstamped`` counts the datagrams timed so.
 """
 
 from __future__ import annotations
@@ -16,11 +30,14 @@ import json
 import select
 import signal
 import socket
+import struct
+import sys
 import time
 from array import array
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
+from typing import Literal
 
 import numpy as np
 
@@ -29,6 +46,17 @@ from companion.core import CompanionCore
 
 MAX_DATAGRAM = 65535
 STOP_CHECK_PERIOD_S = 1.0
+
+SO_TIMESTAMPNS: int | None = getattr(
+    socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None
+)
+"""Linux's socket option (SO_TIMESTAMPNS_OLD, 35 on x86 and arm); Python 3.11 does not name it."""
+_TIMESPEC = struct.Struct("@ll")
+"""The ``struct timespec`` SO_TIMESTAMPNS_OLD delivers: seconds and nanoseconds, two C longs."""
+_ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
+
+ArrivalStamp = Literal["kernel_receive", "recv_return"]
+Ancillary = Sequence[tuple[int, int, bytes]]
 
 
 class CompanionStartError(Exception):
@@ -60,6 +88,68 @@ def _percentiles(samples: array[int]) -> dict[str, float | int | None]:
     return {"count": len(values), "p50": float(p50), "p99": float(p99), "max": int(values.max())}
 
 
+def kernel_arrival_ns(ancdata: Ancillary) -> int | None:
+    """The kernel's receive time of a datagram (CLOCK_REALTIME, ns) from ``recvmsg``'s
+    ancillary data; None if it carries none."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            seconds, nanoseconds = _TIMESPEC.unpack_from(data)
+            return int(seconds) * 1_000_000_000 + int(nanoseconds)
+    return None
+
+
+def latency_us(arrival_ns: int, sent_ns: int) -> int | None:
+    """Whole microseconds from arrival to departure on the real-time clock; None if
+    negative (the clock was stepped between them)."""
+    elapsed = sent_ns - arrival_ns
+    return elapsed // 1000 if elapsed >= 0 else None
+
+
+class CameraSocket:
+    """The camera's UDP socket: each datagram with its arrival time on CLOCK_REALTIME, ns."""
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        kernel_timestamps: bool = True,
+        wall_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self.sock = sock
+        self.wall_ns = wall_ns
+        self.kernel = kernel_timestamps and _enable_timestamps(sock)
+        """The kernel stamps each datagram (else each is timed when ``recvmsg`` returns)."""
+        self.unstamped = 0
+        """Datagrams timed when ``recvmsg`` returned: no kernel timestamp came with them."""
+
+    @property
+    def stamp(self) -> ArrivalStamp:
+        return "kernel_receive" if self.kernel else "recv_return"
+
+    def receive(self) -> tuple[bytes, int] | None:
+        """The next waiting datagram and its arrival time; None if none is waiting."""
+        try:
+            data, ancdata, _flags, _peer = self.sock.recvmsg(
+                MAX_DATAGRAM, _ANCILLARY_BYTES if self.kernel else 0
+            )
+        except BlockingIOError:
+            return None
+        arrived = kernel_arrival_ns(ancdata) if self.kernel else None
+        if arrived is None:
+            self.unstamped += 1
+            arrived = self.wall_ns()
+        return data, arrived
+
+
+def _enable_timestamps(sock: socket.socket) -> bool:
+    if SO_TIMESTAMPNS is None:
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        return sock.getsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS) == 1
+    except OSError:
+        return False
+
+
 class CompanionRunner:
     def __init__(
         self,
@@ -71,6 +161,7 @@ class CompanionRunner:
         self.stats_path = stats_path
         self.stop_check = stop_check
         """Asked at least once a second with the clock: True stops the companion."""
+        self.camera: CameraSocket | None = None
         self.core = CompanionCore(config, solve_clock=time.perf_counter)
         net = config.network
         try:
@@ -79,6 +170,11 @@ class CompanionRunner:
             raise CompanionStartError(f"cannot resolve host {net.autopilot.host!r}: {exc}") from exc
         self.latency_us: array[int] = array("q")
         self.solve_us: array[int] = array("q")
+        self.core_us: array[int] = array("q")
+        self._core_ns = 0
+        """Time inside core calls since the last setpoint went out."""
+        self.latency_discarded = 0
+        """Latency samples dropped because the real-time clock stepped back."""
         self.send_errors = 0
         self._setpoints_seen = 0
 
@@ -98,8 +194,9 @@ class CompanionRunner:
                     f"{exc.strerror}"
                 ) from exc
             link.bind(("0.0.0.0", 0))
+            self.camera = CameraSocket(camera)
             with _stop_on_signals(wake_w) as signals:
-                self._loop(link, camera, wake_r, signals)
+                self._loop(link, self.camera, wake_r, signals)
             return 0
         finally:
             self._write_stats()
@@ -109,7 +206,7 @@ class CompanionRunner:
     def _loop(
         self,
         link: socket.socket,
-        camera: socket.socket,
+        camera: CameraSocket,
         wake: socket.socket,
         signals: list[int],
     ) -> None:
@@ -118,10 +215,10 @@ class CompanionRunner:
         # In lockstep the plant sends a step's camera frame before its telemetry, so
         # waking for the telemetry alone, and reading the camera socket then, is
         # enough -- and halves the wake-ups per step.
-        watched = (link, wake) if self.config.lockstep else (camera, link, wake)
+        watched = (link, wake) if self.config.lockstep else (camera.sock, link, wake)
         for sock in watched:
             poller.register(sock, select.POLLIN)
-        camera_fd, link_fd = camera.fileno(), link.fileno()
+        camera_fd, link_fd = camera.sock.fileno(), link.fileno()
         clock = time.monotonic
         while not signals:
             now = clock()
@@ -129,7 +226,9 @@ class CompanionRunner:
                 return
             due = core.next_timer_s()
             if due is not None and due <= now:
+                started = time.perf_counter_ns()
                 core.handle_timer(now)
+                self._core_ns += time.perf_counter_ns() - started
                 self._send(link, None)
                 continue
             if self.stop_check is not None:
@@ -149,26 +248,31 @@ class CompanionRunner:
                 # sends a step's frame before its telemetry, and the next step's pair
                 # can arrive while this loop is still answering the previous one.
                 camera_in_ns = self._drain_camera(camera) or camera_in_ns
+                started = time.perf_counter_ns()
                 core.receive_link(data, clock())
+                self._core_ns += time.perf_counter_ns() - started
                 self._send(link, camera_in_ns)
             if len(ready - {camera_fd, link_fd}):
                 with contextlib.suppress(BlockingIOError):
                     wake.recv(64)
 
-    def _drain_camera(self, camera: socket.socket) -> int | None:
+    def _drain_camera(self, camera: CameraSocket) -> int | None:
         """Read every waiting camera datagram; the arrival time of the last reference one."""
         arrived: int | None = None
-        while True:
-            try:
-                data = camera.recv(MAX_DATAGRAM)
-            except BlockingIOError:
-                return arrived
-            now_ns = time.perf_counter_ns()
-            if self.core.receive_camera(data, time.monotonic()):
-                arrived = now_ns
+        while (received := camera.receive()) is not None:
+            data, arrival_ns = received
+            started = time.perf_counter_ns()
+            used = self.core.receive_camera(data, time.monotonic())
+            self._core_ns += time.perf_counter_ns() - started
+            if used:
+                arrived = arrival_ns
+        return arrived
 
     def _send(self, link: socket.socket, camera_in_ns: int | None) -> None:
-        for datagram in self.core.take_outgoing():
+        started = time.perf_counter_ns()
+        outgoing = self.core.take_outgoing()
+        self._core_ns += time.perf_counter_ns() - started
+        for datagram in outgoing:
             try:
                 link.sendto(datagram, self.autopilot)
             except OSError:
@@ -176,8 +280,14 @@ class CompanionRunner:
         if self.core.setpoints_sent != self._setpoints_seen:
             self._setpoints_seen = self.core.setpoints_sent
             self.solve_us.append(self.core.last_solve_time_us)
+            self.core_us.append(self._core_ns // 1000)
+            self._core_ns = 0
             if camera_in_ns is not None:
-                self.latency_us.append((time.perf_counter_ns() - camera_in_ns) // 1000)
+                latency = latency_us(camera_in_ns, time.time_ns())
+                if latency is None:
+                    self.latency_discarded += 1
+                else:
+                    self.latency_us.append(latency)
 
     def _write_stats(self) -> None:
         if self.stats_path is None:
@@ -186,7 +296,11 @@ class CompanionRunner:
             **self.core.counters_dict(),
             "send_errors": self.send_errors,
             "camera_to_setpoint_us": _percentiles(self.latency_us),
+            "camera_arrival_stamp": self.camera.stamp if self.camera else None,
+            "camera_arrival_unstamped": self.camera.unstamped if self.camera else 0,
+            "camera_latency_discarded": self.latency_discarded,
             "solve_time_us": _percentiles(self.solve_us),
+            "core_time_us": _percentiles(self.core_us),
         }
         self.stats_path.parent.mkdir(parents=True, exist_ok=True)
         self.stats_path.write_text(json.dumps(stats, indent=2) + "\n")
