@@ -12,13 +12,30 @@ Definitions (paper Section 4, Fig. 9):
   position plus the offsets along its reference chain: UAV 4 follows 3
   follows 1, so its target is ``p_1 + offset_3 + offset_4``. So a follower's
   error measures the formation's geometry, whatever its neighbour does.
-* ``settling_time_s`` is the time of the first sample from which the error
-  stays below the threshold to the end: 0.0 if it is below at every sample,
-  None if the last sample is not below it (NaN is never below).
+* "Below the threshold" is strict: ``error < settle_threshold_m``; an error
+  equal to the threshold is outside the band, and NaN is never below.
+  ``settling_time_s`` is the time of the first sample from which the error
+  stays below the threshold to the end, None if the last sample is not below
+  it. A UAV below at every sample, the first included, gets 0.0 and
+  ``started_settled`` true: it never had to converge, so its 0.0 is no
+  result of the controller. ``initial_error_m`` is the error at the first
+  sample.
 * ``rms_error_last_10s_m`` is over the samples with ``t >= t_end - 10 s``
   (all of them in a shorter run); ``t_end`` is the last time in the truth.
+  ``formation_rms_error_last_10s_m`` pools the followers' samples of that
+  window only: the leader's error is its tracking of the desired path, not
+  the formation's geometry (it is reported per vehicle).
 * A step is saturated when any axis of the applied input is within
-  ``SATURATION_TOLERANCE_M_S2`` of its Eq. (2) bound.
+  ``SATURATION_TOLERANCE_M_S2`` of its Eq. (2) bound in force at that step:
+  the scenario's, replaced from the time of each PARAM_VALUE of
+  ``FORM_AX_MAX`` / ``FORM_AY_MAX`` / ``FORM_AZ_MAX`` the vehicle sent (a ground
+  station's PARAM_SET), as the tlog records them. Without a tlog's
+  ``StatusLog`` the scenario's bounds are used throughout.
+* ``wall_s`` and ``real_time_factor`` are the flight's: the plant's wall time
+  from its first step to its last, so they leave out start-up (process
+  starts, imports, waiting for the companions) and shutdown.
+  ``command_wall_s`` and ``command_real_time_factor`` are the whole command's,
+  when its caller gives the time.
 """
 
 from __future__ import annotations
@@ -35,7 +52,9 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core import desired_path
+from formation.fault_metrics import fault_metrics
 from formation.run_records import (
+    BoundValue,
     FloatArray,
     StatusLog,
     StatusSeries,
@@ -62,6 +81,7 @@ __all__ = [
     "Mode",
     "StatusSeries",
     "Truth",
+    "bounds_in_force",
     "chain_offset_ned_m",
     "compute_metrics",
     "format_summary",
@@ -74,6 +94,7 @@ __all__ = [
     "run_metrics",
     "saturated_fraction",
     "settling_time_s",
+    "started_settled",
     "statuses_from_tlog",
     "truth_from_rows",
     "window_mask",
@@ -167,10 +188,10 @@ def _empty_errors(sysid: int) -> ErrorSeries:
 
 
 def settling_time_s(t_s: FloatArray, error_m: FloatArray, threshold_m: float) -> float | None:
-    """Time of the first sample from which ``error < threshold`` to the end.
+    """Time of the first sample from which ``error < threshold`` (strictly) to the end.
 
-    0.0 if every sample is below; None if the last one is not (or there are none).
-    NaN counts as not below.
+    0.0 if every sample is below (see ``started_settled``); None if the last one
+    is not (or there are none). NaN counts as not below.
     """
     if len(error_m) == 0:
         return None
@@ -191,12 +212,32 @@ def window_mask(
     return mask
 
 
+def started_settled(error_m: FloatArray, threshold_m: float) -> bool:
+    """Below the threshold (strictly) at every sample from the first: a settling
+    time of 0.0 that says nothing about convergence."""
+    return bool(len(error_m)) and bool(np.all(error_m < threshold_m))
+
+
+def bounds_in_force(
+    t_s: FloatArray, a_max_m_s2: Sequence[float], changes: Sequence[BoundValue] = ()
+) -> FloatArray:
+    """(n, 3) each step's Eq. (2) bounds: ``a_max_m_s2`` (the scenario's), replaced on
+    an axis from each announced value's time on (``changes`` in tlog order)."""
+    bounds = np.tile(np.asarray(a_max_m_s2, dtype=np.float64), (len(t_s), 1))
+    for change in changes:
+        bounds[t_s >= change.t_s - _TIME_TOLERANCE_S, change.axis] = change.a_max_m_s2
+    return bounds
+
+
 def rms(values: FloatArray) -> float | None:
     return float(np.sqrt(np.mean(np.square(values)))) if len(values) else None
 
 
-def saturated_fraction(accel_m_s2: FloatArray, a_max_m_s2: Sequence[float]) -> float | None:
-    """Fraction of steps with any axis within ``SATURATION_TOLERANCE_M_S2`` of its bound."""
+def saturated_fraction(
+    accel_m_s2: FloatArray, a_max_m_s2: Sequence[float] | FloatArray
+) -> float | None:
+    """Fraction of steps with any axis within ``SATURATION_TOLERANCE_M_S2`` of its bound:
+    one bound per axis (3,), or per step and axis (n, 3) as ``bounds_in_force`` gives."""
     if len(accel_m_s2) == 0:
         return None
     bound = np.asarray(a_max_m_s2, dtype=np.float64) - SATURATION_TOLERANCE_M_S2
@@ -229,11 +270,15 @@ def compute_metrics(
     companion_stats: Mapping[int, Mapping[str, Any]],
     mode: Mode,
     wall_s: float | None = None,
+    command_wall_s: float | None = None,
 ) -> dict[str, Any]:
     """The run's metrics as plain JSON values (floats rounded, None for undefined).
 
-    ``wall_s`` None takes the plant's ``runner.wall_s``. ``statuses`` read by
-    ``read_statuses`` add the tlog's integrity counts under ``"tlog"``.
+    ``wall_s`` is the flight's wall time; None takes the plant's ``runner.wall_s``.
+    ``command_wall_s`` is the whole command's (start-up and shutdown included),
+    None if the caller did not time it. ``statuses`` read by ``read_statuses``
+    add the tlog's integrity counts under ``"tlog"`` and the input bounds a
+    ground station set.
     """
     threshold = scenario.metrics.settle_threshold_m
     errors = position_errors(scenario, truth)
@@ -242,6 +287,7 @@ def compute_metrics(
     if wall_s is None:
         wall_s = runner.get("wall_s")
     steps = truth.steps or int(counters.get("steps", 0))
+    bound_values = statuses.bounds if isinstance(statuses, StatusLog) else {}
     simulated_s = steps * scenario.dt_s
     vehicles = []
     follower_window: list[FloatArray] = []
@@ -256,6 +302,18 @@ def compute_metrics(
             counters,
             companion_stats.get(v.sysid),
             t_end,
+            bound_values.get(v.sysid, ()),
+        )
+        entry.update(
+            fault_metrics(
+                v.sysid,
+                series,
+                statuses.get(v.sysid),
+                (counters.get("vehicles") or {}).get(str(v.sysid)) or {},
+                scenario.events,
+                threshold,
+                t_end if t_end is not None else 0.0,
+            )
         )
         vehicles.append(entry)
         if v.role == "follower" and t_end is not None:
@@ -276,6 +334,10 @@ def compute_metrics(
         "simulated_s": _round(simulated_s),
         "wall_s": _round(wall_s),
         "real_time_factor": _round(simulated_s / wall_s) if wall_s else None,
+        "command_wall_s": _round(command_wall_s),
+        "command_real_time_factor": (
+            _round(simulated_s / command_wall_s) if command_wall_s else None
+        ),
         "late_or_missed_steps": int(late),
         "settle_threshold_m": threshold,
         "vehicles": vehicles,
@@ -300,13 +362,20 @@ def _vehicle_metrics(
     counters: Mapping[str, Any],
     companion: Mapping[str, Any] | None,
     t_end_s: float | None,
+    bound_values: Sequence[BoundValue],
 ) -> dict[str, Any]:
     v = scenario.vehicles[index]
     error, t_s = errors.error_m, errors.t_s
     n = len(error)
-    settling = _round(settling_time_s(t_s, error, scenario.metrics.settle_threshold_m))
+    threshold = scenario.metrics.settle_threshold_m
+    settling = _round(settling_time_s(t_s, error, threshold))
     window = error[window_mask(t_s, t_end_s)] if t_end_s is not None else error[:0]
     accel = truth.accel_m_s2 if truth is not None else np.zeros((0, 3))
+    bounds = bounds_in_force(
+        truth.t_s if truth is not None else np.zeros(0),
+        scenario.limits(index).a_max_m_s2,
+        bound_values,
+    )
     plant = (counters.get("vehicles") or {}).get(str(v.sysid)) or {}
     entry: dict[str, Any] = {
         "sysid": v.sysid,
@@ -314,15 +383,21 @@ def _vehicle_metrics(
         "reference_sysid": v.reference_sysid,
         "reference_chain": list(reference_chain(scenario, v.sysid)),
         "samples": n,
+        "initial_error_m": _round(float(error[0])) if n else None,
         "final_error_m": _round(float(error[-1])) if n else None,
         "rms_error_last_10s_m": _round(rms(window)),
         "max_error_m": _round(float(np.max(error))) if n else None,
         "settling_time_s": settling,
         "settled": settling is not None,
+        "started_settled": started_settled(error, threshold),
         "max_abs_accel_m_s2": (
             [_round(float(a)) for a in np.max(np.abs(accel), axis=0)] if len(accel) else None
         ),
-        "saturated_fraction": _round(saturated_fraction(accel, scenario.limits(index).a_max_m_s2)),
+        "saturated_fraction": _round(saturated_fraction(accel, bounds)),
+        "a_max_m_s2": [_round(float(a)) for a in bounds[-1]] if len(bounds) else None,
+        "a_max_changed": bool(
+            np.any(np.abs(bounds - scenario.limits(index).a_max_m_s2) > SATURATION_TOLERANCE_M_S2)
+        ),
         "solve_time_us": percentiles(
             status.solve_time_us if status is not None else np.zeros(0, dtype=np.int64)
         ),
@@ -333,6 +408,7 @@ def _vehicle_metrics(
     }
     if companion is not None and "camera_to_setpoint_us" in companion:
         entry["camera_to_setpoint_us"] = companion["camera_to_setpoint_us"]
+        entry["camera_arrival_stamp"] = companion.get("camera_arrival_stamp")
     return entry
 
 
@@ -350,7 +426,11 @@ def _round(value: float | None, digits: int = SIGNIFICANT_DIGITS) -> float | Non
 
 
 def run_metrics(
-    run_dir: Path, scenario: Scenario, mode: Mode, wall_s: float | None = None
+    run_dir: Path,
+    scenario: Scenario,
+    mode: Mode,
+    wall_s: float | None = None,
+    command_wall_s: float | None = None,
 ) -> dict[str, Any]:
     """Read every file of ``run_dir`` and compute its metrics."""
     return compute_metrics(
@@ -361,6 +441,7 @@ def run_metrics(
         read_companion_stats(run_dir, (v.sysid for v in scenario.vehicles)),
         mode,
         wall_s,
+        command_wall_s,
     )
 
 

@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.generated import formation as mavlink
-from mavlink_dialect.ports import COMPANION_COMPONENT_ID
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
 from sitl_plant.core import TRUTH_COLUMNS
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,6 +37,9 @@ _MAVLINK2_HEADER_CRC = 12
 _MAVLINK1_HEADER_CRC = 8
 _SIGNATURE_LEN = 13
 _FORMATION_STATUS_ID = int(mavlink.MAVLINK_MSG_ID_FORMATION_STATUS)
+_PARAM_VALUE_ID = int(mavlink.MAVLINK_MSG_ID_PARAM_VALUE)
+BOUND_PARAMETERS = ("FORM_AX_MAX", "FORM_AY_MAX", "FORM_AZ_MAX")
+"""The autopilot parameters of the Eq. (2) bounds on (a_x, a_y, a_z)."""
 
 
 def companion_stats_file(sysid: int) -> str:
@@ -238,8 +241,21 @@ class StatusSeries:
         )
 
 
+@dataclass(frozen=True)
+class BoundValue:
+    """A vehicle's PARAM_VALUE of one of its input bounds (``BOUND_PARAMETERS``): the
+    bound in force from its tlog stamp on (a ground station's PARAM_SET, or a read)."""
+
+    t_s: float
+    """Simulation time of the PARAM_VALUE, s."""
+    axis: int
+    """0 for a_x, 1 for a_y, 2 for a_z."""
+    a_max_m_s2: float
+
+
 class StatusLog(Mapping[int, StatusSeries]):
-    """The FORMATION_STATUS series of a tlog by UAV sysid, with what reading it left out."""
+    """The FORMATION_STATUS series of a tlog by UAV sysid, with what reading it left out,
+    and the input bounds the vehicles announced (``bounds``)."""
 
     def __init__(
         self,
@@ -248,6 +264,7 @@ class StatusLog(Mapping[int, StatusSeries]):
         truncated_tail_bytes: int = 0,
         unparsed_bytes: int = 0,
         decode_errors: int = 0,
+        bounds: Mapping[int, Sequence[BoundValue]] | None = None,
     ) -> None:
         self._series = dict(series)
         self.frames = frames
@@ -255,7 +272,9 @@ class StatusLog(Mapping[int, StatusSeries]):
         self.truncated_tail_bytes = truncated_tail_bytes
         self.unparsed_bytes = unparsed_bytes
         self.decode_errors = decode_errors
-        """FORMATION_STATUS frames the codec refused (bad CRC, malformed)."""
+        """FORMATION_STATUS and PARAM_VALUE frames the codec refused (bad CRC, malformed)."""
+        self.bounds = {sysid: tuple(values) for sysid, values in (bounds or {}).items()}
+        """By vehicle sysid, in tlog order: its autopilot's PARAM_VALUE of each bound."""
 
     def __getitem__(self, sysid: int) -> StatusSeries:
         return self._series[sysid]
@@ -277,19 +296,30 @@ class StatusLog(Mapping[int, StatusSeries]):
 
 def statuses_from_tlog(data: bytes) -> StatusLog:
     """The companions' FORMATION_STATUS (component 191) in tlog bytes, decoded with
-    the project's codec, by the sysid of the UAV that sent them."""
-    split = split_tlog(data, {_FORMATION_STATUS_ID})
+    the project's codec, by the sysid of the UAV that sent them; and the
+    autopilots' (component 1) PARAM_VALUE of the input bounds."""
+    split = split_tlog(data, {_FORMATION_STATUS_ID, _PARAM_VALUE_ID})
     codec = MavCodec(0, 0)
     by_sysid: dict[int, list[MavMessage]] = {}
+    bounds: dict[int, list[BoundValue]] = {}
     errors = 0
-    for _stamp_us, frame in split.records:
+    for stamp_us, frame in split.records:
         decoded = codec.decode(frame)
         errors += len(decoded.errors)
         for msg in decoded.messages:
-            if msg.get_srcComponent() == COMPANION_COMPONENT_ID:
-                by_sysid.setdefault(int(msg.get_srcSystem()), []).append(msg)
+            sysid, component = int(msg.get_srcSystem()), msg.get_srcComponent()
+            if msg.get_msgId() == _FORMATION_STATUS_ID and component == COMPANION_COMPONENT_ID:
+                by_sysid.setdefault(sysid, []).append(msg)
+            elif msg.get_msgId() == _PARAM_VALUE_ID and component == AUTOPILOT_COMPONENT_ID:
+                name = str(msg.param_id)  # the codec strips the NUL padding
+                if name in BOUND_PARAMETERS:
+                    axis = BOUND_PARAMETERS.index(name)
+                    value = BoundValue(stamp_us / 1e6, axis, float(msg.param_value))
+                    bounds.setdefault(sysid, []).append(value)
     series = {s: StatusSeries.from_messages(s, msgs) for s, msgs in sorted(by_sysid.items())}
-    return StatusLog(series, split.frames, split.truncated_tail_bytes, split.unparsed_bytes, errors)
+    return StatusLog(
+        series, split.frames, split.truncated_tail_bytes, split.unparsed_bytes, errors, bounds
+    )
 
 
 def read_statuses(tlog_path: Path) -> StatusLog:

@@ -11,19 +11,26 @@ from typing import Any
 
 
 def format_summary(metrics: Mapping[str, Any]) -> str:
-    """A header line and one table row per UAV, for the terminal."""
+    """A header line, one table row per UAV, the formation's RMS error, and a note
+    for each figure that does not mean what it seems to."""
     rtf = metrics.get("real_time_factor")
     header = (
         f"{metrics['scenario']}  mode={metrics['mode']}  steps={metrics['steps']}"
-        f"  wall={_fmt(metrics.get('wall_s'), '.2f')} s"
+        f"  flight wall={_fmt(metrics.get('wall_s'), '.2f')} s"
         f"  real-time factor={_fmt(rtf, '.1f')}"
-        f"  late/missed steps={metrics['late_or_missed_steps']}"
     )
+    if metrics.get("command_wall_s") is not None:
+        header += (
+            f"  command wall={metrics['command_wall_s']:.2f} s"
+            f" ({_fmt(metrics.get('command_real_time_factor'), '.1f')}x real time)"
+        )
+    header += f"  late/missed steps={metrics['late_or_missed_steps']}"
     columns = (
         ("UAV", 4),
         ("role", 9),
         ("ref", 4),
         ("settle_s", 9),
+        ("init_m", 8),
         ("rms10_m", 9),
         ("max_m", 9),
         ("final_m", 9),
@@ -39,6 +46,7 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
             str(v["role"]),
             "-" if v.get("reference_sysid") is None else str(v["reference_sysid"]),
             "never" if settle is None and v.get("samples") else _fmt(settle, ".2f"),
+            _fmt(v.get("initial_error_m"), ".3f"),
             _fmt(v.get("rms_error_last_10s_m"), ".4f"),
             _fmt(v.get("max_error_m"), ".3f"),
             _fmt(v.get("final_error_m"), ".4f"),
@@ -46,11 +54,24 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
             _fmt((v.get("solve_time_us") or {}).get("p99"), ".0f"),
         )
         lines.append(" ".join(c.rjust(w) for c, (_, w) in zip(cells, columns, strict=True)))
+    threshold = metrics["settle_threshold_m"]
     lines.append(
-        "formation RMS error, last 10 s: "
+        "formation RMS error, last 10 s, followers pooled: "
         f"{_fmt(metrics.get('formation_rms_error_last_10s_m'), '.4f')} m"
-        f" (settle threshold {metrics['settle_threshold_m']:g} m)"
+        f" (settled: error < {threshold:g} m, strictly)"
     )
+    for v in metrics["vehicles"]:
+        if v.get("started_settled"):
+            lines.append(
+                f"UAV {v['sysid']}: inside the band from the first sample"
+                f" (initial error {_fmt(v.get('initial_error_m'), '.3f')} m < {threshold:g} m):"
+                " settle_s 0 is no convergence"
+            )
+        if v.get("a_max_changed"):
+            lines.append(
+                f"UAV {v['sysid']}: input bounds changed by PARAM_SET during the run"
+                f" (at the end {v.get('a_max_m_s2')} m/s^2); sat_% uses the bounds in force"
+            )
     return "\n".join(lines)
 
 
