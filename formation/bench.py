@@ -3,10 +3,23 @@
 For each scenario it flies the formation twice in lockstep -- as separate
 processes over UDP (``formation run``'s machinery, without plots) and in one
 process without sockets (``formation.inmemory``) -- and, optionally, in real
-time. It prints steps per second, the real-time factor, the ratio of the two
-lockstep runs, and the companions' latency from a reference camera packet's
-arrival to the departure of the setpoint computed with it, and their solve
-time (percentiles over all companions).
+time. It prints, for each run:
+
+* the flight's wall time (the plant's, first step to last), its steps per
+  second and real-time factor, and the whole command's wall time and
+  real-time factor (process starts, imports, the wait for the companions,
+  shutdown and the metrics included; in one process: building the cores);
+* the companions' latency from a reference camera packet's arrival to the
+  departure of the setpoint computed with it -- arrival is the kernel's
+  receive timestamp of the datagram, or the return of ``recvmsg`` where the
+  platform has none, and a line below the table says which;
+* the companion core's time per setpoint (its calls, without the sockets:
+  the same code in a warm loop in one process and in a process that has just
+  woken) and the solve time (estimator and controller);
+* the worst companion's p50, p99 and max of each.
+
+``--loopback`` adds what a loopback datagram between two processes costs
+(``formation.loopback``).
 
 ``--uavs N`` adds a generated scenario of N UAVs (``generated_scenario``): a
 grid behind a leader on case 1's path, cameras that see each UAV's few grid
@@ -19,7 +32,7 @@ import copy
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,11 +40,20 @@ from typing import Any
 import numpy as np
 import yaml
 
+from companion.core import CompanionCore
 from formation.config_loading import load_mapping, validate
 from formation.inmemory import InMemoryFormation
-from formation.scenario import Scenario
+from formation.scenario import Scenario, load_scenario_mapping
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+ARRIVAL_STAMPS = {
+    "kernel_receive": "the kernel's receive timestamp of the camera datagram "
+    "(SO_TIMESTAMPNS, CLOCK_REALTIME)",
+    "recv_return": "the return of recvmsg (no kernel receive timestamps on this platform)",
+}
+"""What ``camera_arrival_stamp`` in a companion's stats means."""
 
 
 @dataclass(frozen=True)
@@ -41,13 +63,23 @@ class BenchResult:
     mode: str
     steps: int
     wall_s: float
+    """The flight's: the plant's first step to its last."""
+    command_wall_s: float
+    """The whole command's, start-up and shutdown included."""
     latency_us: dict[str, float | None]
+    core_us: dict[str, float | None]
     solve_us: dict[str, float | None]
     late_or_missed: int
+    arrival_stamps: frozenset[str] = frozenset()
+    """The companions' ``camera_arrival_stamp`` values (none in one process)."""
 
     @property
     def steps_per_s(self) -> float:
         return self.steps / self.wall_s if self.wall_s > 0 else math.nan
+
+    @property
+    def command_steps_per_s(self) -> float:
+        return self.steps / self.command_wall_s if self.command_wall_s > 0 else math.nan
 
 
 def generated_scenario(n: int, duration_s: float) -> dict[str, Any]:
@@ -107,11 +139,20 @@ def _pooled(run_dir: Path, key: str) -> dict[str, float | None]:
     return worst
 
 
+def _arrival_stamps(run_dir: Path) -> frozenset[str]:
+    stamps = (
+        json.loads(path.read_text()).get("camera_arrival_stamp")
+        for path in run_dir.glob("companion-*.json")
+    )
+    return frozenset(s for s in stamps if s is not None)
+
+
 def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool) -> BenchResult:
     from formation.run import run_formation
 
     path = out / f"{label}.yaml"
     path.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
+    started = time.perf_counter()
     outcome = run_formation(
         path,
         lockstep=lockstep,
@@ -119,6 +160,7 @@ def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool)
         plots=False,
         terminal=None,
     )
+    command_wall_s = time.perf_counter() - started
     counters = json.loads((outcome.run_dir / "counters.json").read_text())
     runner = counters["runner"]
     missed = (
@@ -132,31 +174,65 @@ def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool)
         "processes" if lockstep else "real time",
         int(counters["steps"]),
         float(runner["wall_s"]),
+        command_wall_s,
         _pooled(outcome.run_dir, "camera_to_setpoint_us"),
+        _pooled(outcome.run_dir, "core_time_us"),
         _pooled(outcome.run_dir, "solve_time_us"),
         int(missed),
+        _arrival_stamps(outcome.run_dir),
     )
 
 
+class CoreTimer:
+    """Time inside one companion core's calls (camera and telemetry in, datagrams out),
+    by wrapping them on the instance: what the companion runner times as ``core_time_us``."""
+
+    def __init__(self, core: CompanionCore) -> None:
+        self.ns = 0
+        for name in ("receive_camera", "receive_link", "take_outgoing"):
+            setattr(core, name, self._timed(getattr(core, name)))
+
+    def _timed(self, call: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*args: Any) -> Any:
+            started = time.perf_counter_ns()
+            try:
+                return call(*args)
+            finally:
+                self.ns += time.perf_counter_ns() - started
+
+        return timed
+
+    def take_us(self) -> float:
+        """Microseconds since the last call, and start again."""
+        us, self.ns = self.ns / 1000.0, 0
+        return us
+
+
 def bench_in_memory(label: str, data: dict[str, Any]) -> BenchResult:
+    started = time.perf_counter()
     scenario = validate(Scenario, data, label)
     formation = InMemoryFormation.from_scenario(scenario, solve_clock=time.perf_counter)
+    timers = [CoreTimer(c) for c in formation.companions.values()]
     steps = formation.plant.config.steps
     solve: list[float] = []
-    started = time.perf_counter()
+    core: list[float] = []
+    flight_started = time.perf_counter()
     for _ in range(steps):
         formation.step()
         formation.plant.truth_rows.clear()
         formation.plant.tlog.clear()
         solve.extend(c.last_solve_time_us for c in formation.companions.values())
-    wall = time.perf_counter() - started
+        core.extend(t.take_us() for t in timers)
+    ended = time.perf_counter()
     return BenchResult(
         label,
         len(data["vehicles"]),
         "one process",
         steps,
-        wall,
+        ended - flight_started,
+        ended - started,
         _percentiles([]),
+        _percentiles(core),
         _percentiles(solve),
         0,
     )
@@ -175,15 +251,18 @@ def format_results(results: list[BenchResult], dt_s: float) -> str:
         return "-" if value is None else f"{value:.0f}"
 
     lines = [
-        f"{'scenario':10} {'UAVs':>4} {'how':12} {'steps':>6} {'wall s':>7} {'steps/s':>8} "
-        f"{'x real time':>11} {'cam->sp p50/p99/max us':>24} {'solve p50/p99 us':>17} {'late':>5}"
+        f"{'scenario':10} {'UAVs':>4} {'how':12} {'steps':>6} {'flight s':>8} {'steps/s':>8} "
+        f"{'x real time':>11} {'command s':>9} {'x rt':>5} {'cam->sp p50/p99/max us':>23} "
+        f"{'core p50/p99 us':>16} {'solve p50/p99 us':>17} {'late':>5}"
     ]
     for r in results:
         latency = "/".join(us(r.latency_us[k]) for k in ("p50", "p99", "max"))
+        core = "/".join(us(r.core_us[k]) for k in ("p50", "p99"))
         solve = "/".join(us(r.solve_us[k]) for k in ("p50", "p99"))
         lines.append(
-            f"{r.label:10} {r.uavs:>4} {r.mode:12} {r.steps:>6} {r.wall_s:>7.2f} "
-            f"{r.steps_per_s:>8.0f} {r.steps_per_s * dt_s:>11.1f} {latency:>24} {solve:>17} "
+            f"{r.label:10} {r.uavs:>4} {r.mode:12} {r.steps:>6} {r.wall_s:>8.2f} "
+            f"{r.steps_per_s:>8.0f} {r.steps_per_s * dt_s:>11.1f} {r.command_wall_s:>9.2f} "
+            f"{r.command_steps_per_s * dt_s:>5.1f} {latency:>23} {core:>16} {solve:>17} "
             f"{r.late_or_missed:>5}"
         )
     by_label: dict[str, dict[str, BenchResult]] = {}
@@ -193,21 +272,34 @@ def format_results(results: list[BenchResult], dt_s: float) -> str:
         if "processes" in modes and "one process" in modes:
             ratio = modes["processes"].steps_per_s / modes["one process"].steps_per_s
             lines.append(f"{label}: processes fly at {ratio:.2f} of the one-process speed")
+    lines.append(
+        "flight s: the plant's first step to its last; command s: the whole run, start-up "
+        "and shutdown included; x rt: real-time factor of the command"
+    )
+    lines.append(
+        "core: the companion core's calls per setpoint, without the sockets; "
+        "solve: its estimator and controller"
+    )
+    stamps = sorted(set().union(*(r.arrival_stamps for r in results)))
+    for stamp in stamps:
+        lines.append(f"cam->sp: from {ARRIVAL_STAMPS.get(stamp, stamp)} to after the sendto")
     return "\n".join(lines)
 
 
 def run_bench(
-    scenarios: list[str], uavs: list[int], duration_s: float | None, realtime: bool, out: Path
+    scenarios: list[str],
+    uavs: list[int],
+    duration_s: float | None,
+    realtime: bool,
+    out: Path,
+    loopback: bool = False,
 ) -> str:
     out.mkdir(parents=True, exist_ok=True)
     results: list[BenchResult] = []
     cases: list[tuple[str, dict[str, Any]]] = []
     for name in scenarios:
-        data = (
-            load_mapping(CONFIGS / f"{name}.yaml")
-            if not name.endswith(".yaml")
-            else load_mapping(Path(name))
-        )
+        path = Path(name) if name.endswith(".yaml") else CONFIGS / f"{name}.yaml"
+        data = load_scenario_mapping(path)  # a path's ``base:`` merged, as ``run`` does
         if duration_s is not None:
             data["duration_s"] = duration_s
         cases.append((str(data["name"]), data))
@@ -218,4 +310,9 @@ def run_bench(
         results.append(bench_in_memory(label, data))
         if realtime:
             results.append(bench_processes(label, data, out, lockstep=False))
-    return format_results(results, float(cases[0][1]["dt_s"]) if cases else 0.01)
+    parts = [format_results(results, float(cases[0][1]["dt_s"]))] if cases else []
+    if loopback:
+        from formation.loopback import format_costs, measure_all
+
+        parts.append(format_costs(measure_all()))
+    return "\n\n".join(parts)

@@ -223,6 +223,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             duration_s=args.duration,
             realtime=args.realtime,
             out=Path(args.out),
+            loopback=args.loopback,
         )
     )
     return 0
@@ -314,6 +315,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--duration", type=float, metavar="S", help="override every duration_s")
     bench.add_argument("--realtime", action="store_true", help="also fly each in real time")
+    bench.add_argument(
+        "--loopback",
+        action="store_true",
+        help="also what a loopback datagram between two processes costs",
+    )
     bench.add_argument("--out", default="runs/bench", metavar="DIR")
     bench.set_defaults(func=cmd_bench)
     return parser

@@ -1,0 +1,82 @@
+"""``formation bench`` says what its figures are: flight and command wall time, how
+camera arrival was timed, the companion core's time per step, the loopback costs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from formation import bench, loopback
+from formation.config_loading import load_mapping
+
+
+def result(mode: str, stamps: frozenset[str] = frozenset(), **changes: Any) -> bench.BenchResult:
+    figures = {"p50": 10.0, "p99": 20.0, "max": 30.0}
+    fields: dict[str, Any] = {
+        "label": "case1",
+        "uavs": 4,
+        "mode": mode,
+        "steps": 1000,
+        "wall_s": 2.0,
+        "command_wall_s": 8.0,
+        "latency_us": figures,
+        "core_us": figures,
+        "solve_us": figures,
+        "late_or_missed": 0,
+        "arrival_stamps": stamps,
+    }
+    fields.update(changes)
+    return bench.BenchResult(**fields)
+
+
+def test_the_table_gives_the_flights_and_the_commands_real_time_factor() -> None:
+    text = bench.format_results([result("processes", frozenset({"kernel_receive"}))], 0.01)
+    header, row = text.splitlines()[:2]
+    assert "flight s" in header
+    assert "command s" in header
+    cells = row.split()
+    assert cells[4:9] == ["2.00", "500", "5.0", "8.00", "1.2"]  # 10 s flown in 2 s, in 8 s
+    assert "the whole run, start-up and shutdown included" in text
+
+
+@pytest.mark.parametrize(
+    ("stamp", "said"),
+    [
+        ("kernel_receive", "the kernel's receive timestamp of the camera datagram (SO_TIMESTAMPNS"),
+        ("recv_return", "the return of recvmsg (no kernel receive timestamps"),
+    ],
+)
+def test_the_table_says_how_camera_arrival_was_timed(stamp: str, said: str) -> None:
+    text = bench.format_results(
+        [result("processes", frozenset({stamp})), result("one process")], 0.01
+    )
+    notes = [line for line in text.splitlines() if line.startswith("cam->sp:")]
+    assert len(notes) == 1
+    assert said in notes[0]
+
+
+def test_a_run_without_companion_stats_claims_no_arrival_clock() -> None:
+    text = bench.format_results([result("one process")], 0.01)
+    assert "cam->sp:" not in text
+
+
+def test_the_one_process_run_times_the_companion_core_per_step() -> None:
+    data = load_mapping(bench.CONFIGS / "case1.yaml")
+    data["duration_s"] = 0.2
+    r = bench.bench_in_memory("case1", data)
+    assert r.steps == 20
+    assert r.core_us["p50"] is not None
+    assert r.solve_us["p50"] is not None
+    # The core's calls include the solve, and more (decoding, encoding).
+    assert r.core_us["p50"] > r.solve_us["p50"]
+    assert r.command_wall_s >= r.wall_s > 0.0
+
+
+def test_a_loopback_exchange_gives_a_round_trip_longer_than_its_send() -> None:
+    cost = loopback.measure((0, 0), 0.0)
+    assert cost.idle_s == 0.0
+    assert 0.0 < cost.send_us < cost.round_trip_us
+    text = loopback.format_costs([cost])
+    assert "round trip us" in text
+    assert text.splitlines()[-1].split()[:3] == [*cost.placement.split(), "none"]
