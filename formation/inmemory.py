@@ -13,11 +13,11 @@ can compare the networked run with this one.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from companion.core import CompanionCore
 from formation.scenario import Scenario, companion_config, plant_config
-from sitl_plant.core import Channel, PlantCore
+from sitl_plant.core import Channel, Datagram, PlantCore
 
 
 @dataclass
@@ -27,6 +27,9 @@ class InMemoryFormation:
     """By vehicle index; UAVs without a companion are absent."""
     scenario: Scenario
     solve_clock: Callable[[], float] | None = None
+    queued: list[Datagram] = field(default_factory=list)
+    """What the plant sent before a restart: a companion that did not exist yet gets
+    none of it (a new process binds its sockets after the plant sent them)."""
 
     @classmethod
     def from_scenario(
@@ -54,6 +57,7 @@ class InMemoryFormation:
             if event.kind == "companion_kill":
                 self.companions.pop(event.index, None)
             else:
+                self.queued += [d for d in self.plant.take_outgoing() if d.index != event.index]
                 self._start_companion(event.index)
 
     def _to_plant(self, index: int, companion: CompanionCore) -> None:
@@ -62,7 +66,8 @@ class InMemoryFormation:
 
     def step(self) -> None:
         """Deliver the current step's datagrams, collect the answers, advance the plant."""
-        for datagram in self.plant.take_outgoing():
+        queued, self.queued = self.queued, []
+        for datagram in [*queued, *self.plant.take_outgoing()]:
             companion = self.companions.get(datagram.index)
             if companion is None or datagram.channel is Channel.GCS:
                 continue
