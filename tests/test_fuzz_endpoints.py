@@ -18,6 +18,7 @@ from companion.config import CompanionConfig
 from companion.core import CompanionCore
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.telemetry import attitude_message, local_position_ned_message
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import PlantCore
 
@@ -157,7 +158,61 @@ def test_a_companion_survives_any_message_from_its_autopilot_or_camera(
         core.receive_camera(frame(msg, 1, 100), 0.01 * k)
         core.handle_timer(0.01 * k)
         core.take_outgoing()
-    assert core.counters_dict()["sysid"] == 1
+    # Whatever came, it is accounted for: on the link (from its own autopilot) what it
+    # does not use is counted as ignored and a non-finite pose as refused; on the
+    # camera port all but its own camera's bearings are foreign.
+    counters = core.counters_dict()
+    types = [m.get_type() for m in batch]
+    used = ("LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "COMMAND_ACK")
+    ignored = sum(n for key, n in counters.items() if key.startswith("ignored_"))
+    assert ignored == sum(t not in used for t in types)
+    assert counters["telemetry_refused"] == sum(map(non_finite_pose, batch))
+    bearings_of_its_own = [m for m in batch if is_bearing_of(m, 1)]
+    assert counters.get("camera_foreign", 0) == len(batch) - len(bearings_of_its_own)
+    assert (counters["link_errors"], counters["camera_errors"]) == ({}, {})
+    # ... and it still answers its autopilot's next step, with a sane setpoint (a step
+    # after every stamp it was sent; there is none after the largest time_boot_ms).
+    stamps = [m.time_boot_ms for m in batch if m.get_type() in ("LOCAL_POSITION_NED", "ATTITUDE")]
+    stamp_ms, now = max(stamps, default=0) + 1, 0.01 * len(batch) + 1.0
+    if stamp_ms > 0xFFFFFFFF:
+        return
+    telemetry = frame(
+        local_position_ned_message(stamp_ms, (1.0, 2.0, -10.0), 2.0, 0.5, 0.0), 1, 1
+    ) + frame(attitude_message(stamp_ms, 0.5, 0.0, 0.0, 0.0), 1, 1)
+    bearing = mavlink.MAVLink_camera_relative_bearing_message(
+        max(0, stamp_ms * 1000 - 4000), 0, 1, 2, 3.0, 0.1, 0.0, 0.05, 0.005, 1
+    )
+    if lockstep:  # the plant sends a step's camera packets before its telemetry
+        core.receive_camera(frame(bearing, 1, 100), now)
+    core.receive_link(telemetry, now)
+    if not lockstep:
+        core.receive_camera(frame(bearing, 1, 100), now)
+    core.handle_timer(now)
+    answer = [m for d in core.take_outgoing() for m in MavCodec(9, 9).decode(d).messages]
+    setpoints = [m for m in answer if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    assert [(m.time_boot_ms, m.target_system, m.type_mask) for m in setpoints] == [
+        (stamp_ms, 1, 3135)
+    ]
+    accel = (setpoints[0].afx, setpoints[0].afy, setpoints[0].afz)
+    assert math.hypot(*accel) <= 5.0 * math.sqrt(3) + 1e-4, accel  # Eq. (2) on every axis
+    statuses = [m for m in answer if m.get_type() == "FORMATION_STATUS"]
+    assert [m.time_usec for m in statuses] == [stamp_ms * 1000]
+    estimated = (*statuses[0].ref_pos_ned_m, *statuses[0].ref_vel_ned_m_s)
+    tracking = (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING)
+    assert statuses[0].state not in tracking or all(map(math.isfinite, estimated)), estimated
+    assert all(map(math.isfinite, statuses[0].accel_cmd_m_s2))
+
+
+def non_finite_pose(msg: Any) -> bool:
+    fields = {
+        "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+        "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    }.get(msg.get_type(), ())
+    return any(not math.isfinite(getattr(msg, name)) for name in fields)
+
+
+def is_bearing_of(msg: Any, observer: int) -> bool:
+    return msg.get_type() == "CAMERA_RELATIVE_BEARING" and msg.observer_sysid == observer
 
 
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=32)

@@ -46,6 +46,12 @@ def until(condition: Callable[[], Any], timeout_s: float, what: str) -> Any:
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
+def flying(telemetry: Any) -> Any:
+    """MAVSDK's latest NED velocity of a vehicle with a ground speed (a course), else None."""
+    v = telemetry.velocity_ned()
+    return v if math.hypot(v.north_m_s, v.east_m_s) > 0.5 else None
+
+
 def test_mavsdk_discovers_every_uav_reads_position_and_attitude_and_arms_one(
     live: LiveRun,
 ) -> None:
@@ -90,8 +96,13 @@ def test_mavsdk_discovers_every_uav_reads_position_and_attitude_and_arms_one(
         )
         for i in SYSIDS:
             assert abs(later[i].latitude_deg - 47.397742) < 0.01
+            # The body frame is the velocity frame: yaw is the course the vehicle flies,
+            # which MAVSDK also has from the velocity it reports (a different message).
+            velocity = until(lambda i=i: flying(telemetry[i]), 10, f"UAV {i}'s ground speed")
+            course_deg = math.degrees(math.atan2(velocity.east_m_s, velocity.north_m_s))
             attitude = telemetry[i].attitude_euler()
-            assert -180 <= attitude.yaw_deg <= 360
+            off_deg = (attitude.yaw_deg - course_deg + 180) % 360 - 180
+            assert abs(off_deg) < 5, f"UAV {i}: yaw {attitude.yaw_deg}, course {course_deg}"
             assert attitude.roll_deg == 0.0  # the velocity frame has no bank
         until(lambda: not telemetry[4].armed(), 10, "UAV 4 to be seen disarmed")
         Action(systems[4]).arm()
