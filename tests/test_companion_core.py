@@ -12,7 +12,7 @@ from companion.core import CompanionCore
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.modes import MainMode, base_mode, custom_mode
-from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY, ned_to_velocity_frame
+from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY
 from mavlink_dialect.telemetry import attitude_message, local_position_ned_message
 
 DT = 0.01
@@ -47,6 +47,9 @@ class Autopilot:
         self.sent: list[Any] = []
         self.mode = MainMode.OFFBOARD
         self.armed = True
+        self.chi_rad = 0.0
+        self.gamma_rad = 0.0
+        """The attitude its telemetry reports (the position is north, level, regardless)."""
 
     def pos(self, t: float) -> tuple[float, float, float]:
         return (2.0 * t, 0.0, -10.0)
@@ -61,8 +64,8 @@ class Autopilot:
                 )
             )
         msgs += [
-            local_position_ned_message(ms, self.pos(t), 2.0, 0.0, 0.0),
-            attitude_message(ms, 0.0, 0.0, 0.0, 0.0),
+            local_position_ned_message(ms, self.pos(t), 2.0, self.chi_rad, self.gamma_rad),
+            attitude_message(ms, self.chi_rad, self.gamma_rad, 0.0, 0.0),
         ]
         self.core.receive_link(
             b"".join(self.link.encode(m) for m in msgs), t if now is None else now
@@ -125,29 +128,38 @@ def test_a_repeated_telemetry_step_is_not_answered_twice() -> None:
     assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 1
 
 
-def test_the_estimate_is_the_reference_seen_from_the_pose_at_the_image_time() -> None:
+@pytest.mark.parametrize("latency_s", [0.004, 0.05])
+def test_the_estimate_is_the_reference_seen_from_the_pose_at_the_image_time(
+    latency_s: float,
+) -> None:
     ap = Autopilot(CompanionCore(follower()))
     for k in range(50):
-        ap.frame(k * DT)
+        ap.frame(k * DT, latency=latency_s)
         ap.telemetry(k * DT)
     status = ap.of_type("FORMATION_STATUS")[-1]
-    # The camera always reports (3, 1, 0) from where the UAV was 4 ms earlier.
-    image = 49 * DT - 0.004
-    expected = (2.0 * image + 3.0, 1.0, -10.0)
-    assert status.ref_pos_ned_m[1:] == pytest.approx(expected[1:], abs=0.05)
-    assert status.ref_pos_ned_m[0] == pytest.approx(expected[0] + 2.0 * 0.004, abs=0.05)
-    assert status.ref_vel_ned_m_s == pytest.approx((2.0, 0.0, 0.0), abs=0.3)
+    # The camera always reports (3, 1, 0) from where the UAV was at the image time, so
+    # the reference flies with the UAV, 3 m ahead of it: at the control time t it is
+    # at 2 t + 3. Seen from the pose at the control time instead, the estimate would be
+    # 2 m/s * latency further ahead (8 mm, 100 mm); noiseless, the filter is within 0.1 mm.
+    t = 49 * DT
+    assert status.ref_pos_ned_m == pytest.approx((2.0 * t + 3.0, 1.0, -10.0), abs=0.002)
+    assert status.ref_vel_ned_m_s == pytest.approx((2.0, 0.0, 0.0), abs=0.01)
 
 
 def test_without_a_reference_it_flies_level_at_cruise_speed() -> None:
     ap = Autopilot(CompanionCore(follower()))
+    ap.chi_rad, ap.gamma_rad = math.radians(60.0), math.radians(30.0)  # climbing north-east
     ap.telemetry(0.0)
     (status,) = ap.of_type("FORMATION_STATUS")
     assert status.state == mavlink.FORMATION_STATE_NO_REFERENCE
+    # Towards the cruise speed, a_x = 1.5 - 2 = -0.5; levelling, a_y = V gamma = pi/3; a_z = 0.
+    assert status.accel_cmd_m_s2 == pytest.approx((-0.5, math.pi / 3, 0.0), abs=1e-6)
+    # The setpoint is a_x x_v + a_y z_v in NED, with (cos, sin) of chi = (1/2, sqrt3/2) and
+    # of gamma = (sqrt3/2, 1/2): x_v = (sqrt3/4, 3/4, -1/2), z_v = (1/4, sqrt3/4, sqrt3/2).
     (setpoint,) = ap.of_type("SET_POSITION_TARGET_LOCAL_NED")
-    a_x, a_y, a_z = ned_to_velocity_frame(setpoint.afx, setpoint.afy, setpoint.afz, 0.0, 0.0)
-    assert a_x == pytest.approx(1.5 - 2.0)  # towards the cruise speed
-    assert (a_y, a_z) == pytest.approx((0.0, 0.0))
+    r3 = math.sqrt(3.0)
+    expected = (-r3 / 8 + math.pi / 12, -3 / 8 + math.pi * r3 / 12, 1 / 4 + math.pi * r3 / 6)
+    assert (setpoint.afx, setpoint.afy, setpoint.afz) == pytest.approx(expected, abs=1e-5)
     assert all(math.isnan(v) for v in status.ref_pos_ned_m)
 
 

@@ -10,7 +10,7 @@ import pytest
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.modes import MainMode, main_mode_of
-from mavlink_dialect.setpoint import accel_setpoint_message, ned_to_velocity_frame
+from mavlink_dialect.setpoint import accel_setpoint_message
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import Channel, PlantCore
 
@@ -18,12 +18,22 @@ DT = 0.01
 
 
 def plant_config(
-    n: int = 1, armed: bool = True, mode: str = "offboard", gcs: bool = False
+    n: int = 1,
+    armed: bool = True,
+    mode: str = "offboard",
+    gcs: bool = False,
+    chi_deg: float = 0.0,
+    gamma_deg: float = 0.0,
 ) -> PlantConfig:
     vehicles = [
         {
             "sysid": i + 1,
-            "initial": {"pos_ned_m": (3.0 * i, 0.0, -10.0), "v_m_s": 2.0, "chi_deg": 0.0},
+            "initial": {
+                "pos_ned_m": (3.0 * i, 0.0, -10.0),
+                "v_m_s": 2.0,
+                "chi_deg": chi_deg,
+                "gamma_deg": gamma_deg,
+            },
             "link": {"port": 30000 + i},
             "camera_to": {"port": 31000 + i},
         }
@@ -108,12 +118,30 @@ def last_row(h: Harness, sysid: int = 1) -> tuple[Any, ...]:
     return [r for r in h.core.truth_rows if r[1] == sysid][-1]
 
 
-def test_an_accepted_setpoint_is_applied_in_the_velocity_frame() -> None:
-    h = Harness(plant_config())
-    h.setpoint(0, (1.0, 2.0, 0.5))
+R3 = math.sqrt(3.0)
+# At chi = 60 deg, gamma = 30 deg -- (cos, sin) of chi (1/2, sqrt3/2), of gamma (sqrt3/2, 1/2)
+# -- the velocity frame's axes in NED are, by hand, x_v = (cg cc, cg sc, -sg) =
+# (sqrt3/4, 3/4, -1/2), y_v = (-sc, cc, 0) = (-sqrt3/2, 1/2, 0) and z_v = (sg cc, sg sc, cg)
+# = (1/4, sqrt3/4, sqrt3/2). With Eq. (1) the vehicle's NED acceleration is
+# a_x x_v + a_z cos(gamma) y_v + a_y z_v, so the inputs (1, 2, 3) are, in NED:
+NED_OF_1_2_3 = ((R3 - 7) / 4, (3 + 5 * R3) / 4, R3 - 1 / 2)  # (-1.31699, 2.91506, 1.23205)
+# and in body FRD axes (the velocity frame): forward a_x, right a_z cos(gamma), down a_y.
+BODY_OF_1_2_3 = (1.0, 3 * R3 / 2, 2.0)
+
+
+@pytest.mark.parametrize(
+    ("frame", "accel"),
+    [(mavlink.MAV_FRAME_LOCAL_NED, NED_OF_1_2_3), (mavlink.MAV_FRAME_BODY_NED, BODY_OF_1_2_3)],
+)
+def test_an_accepted_setpoint_is_applied_in_the_velocity_frame(
+    frame: int, accel: tuple[float, float, float]
+) -> None:
+    h = Harness(plant_config(chi_deg=60.0, gamma_deg=30.0))
+    h.setpoint(0, accel, coordinate_frame=frame)
     h.step()
     row = last_row(h)
-    assert row[8:11] == pytest.approx(ned_to_velocity_frame(1.0, 2.0, 0.5, 0.0, 0.0))
+    assert row[6:8] == pytest.approx((math.pi / 3, math.pi / 6))  # the attitude of the step
+    assert row[8:11] == pytest.approx((1.0, 2.0, 3.0), abs=1e-6)  # float32 on the wire
     assert h.core.vehicles[0].counters.setpoints_accepted == 1
 
 
