@@ -22,13 +22,27 @@ FORMATION = [sys.executable, "-m", "formation.cli"]
 class Child:
     """One child process with its stderr kept in the run directory."""
 
-    def __init__(self, name: str, args: list[str], log_dir: Path, capture_stdout: bool) -> None:
+    def __init__(
+        self,
+        name: str,
+        args: list[str],
+        log_dir: Path,
+        capture_stdout: bool,
+        *,
+        control: bool = False,
+        append_log: bool = False,
+    ) -> None:
+        """``control``: a pipe to the child's stdin (``send``); ``append_log``: a restarted
+        process adds to the log of the one before it."""
         self.name = name
         self.stderr_path = log_dir / f"{name}.log"
-        self._stderr: IO[str] = open(self.stderr_path, "w")  # noqa: SIM115
+        self._stderr: IO[str] = open(self.stderr_path, "a" if append_log else "w")  # noqa: SIM115
+        if append_log:
+            print(f"--- {name} restarted", file=self._stderr, flush=True)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.popen = subprocess.Popen(
             [*args, "--parent-pid", str(os.getpid())],
+            stdin=subprocess.PIPE if control else subprocess.DEVNULL,
             stdout=subprocess.PIPE if capture_stdout else subprocess.DEVNULL,
             stderr=self._stderr,
             env=env,
@@ -43,6 +57,21 @@ class Child:
 
     def poll(self) -> int | None:
         return self.popen.poll()
+
+    def send(self, line: str) -> None:
+        """A line to the child's control pipe (lost if the child is gone)."""
+        stdin = self.popen.stdin
+        if stdin is None:
+            return
+        with contextlib.suppress(BrokenPipeError, ValueError, OSError):
+            stdin.write(line + "\n")
+            stdin.flush()
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash would: the child writes nothing more."""
+        if self.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.popen.kill()
 
     def terminate(self) -> None:
         if self.popen.poll() is None:
@@ -64,8 +93,10 @@ class Child:
         return "\n".join(text[-lines:])
 
     def close(self) -> None:
-        if self.popen.stdout is not None:
-            self.popen.stdout.close()
+        for stream in (self.popen.stdin, self.popen.stdout):
+            if stream is not None:
+                with contextlib.suppress(OSError):
+                    stream.close()
         self._stderr.close()
 
 

@@ -3,10 +3,12 @@
 The orchestrator validates the scenario, writes the exact scenario it runs
 into the run directory (``scenario.yaml``, overrides applied), starts the
 plant, then the companions, shows the plant's progress, and stops
-everything -- at the end of the scenario, when a child fails, or on Ctrl-C
--- plant first so that its records are complete. Then it computes
-``metrics.json`` and the plots from what was recorded, and prints the
-summary.
+everything -- at the end of the scenario, when the plant fails, or on
+Ctrl-C -- plant first so that its records are complete. A companion that
+dies does not end the run (``formation.supervision``): the run flies its
+duration and then fails, naming it, unless a restart made good. Then it
+computes ``metrics.json`` and the plots from what was recorded, and prints
+the summary.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import yaml
 from formation.config_loading import ConfigError, validate
 from formation.processes import FORMATION, Child, stop_all
 from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping, plant_config
+from formation.supervision import Supervisor
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import Address
 
@@ -145,7 +148,7 @@ def run_formation(
     scenario, run_dir, resolved = prepare(scenario_path, overrides or {}, out, gcs=gcs)
     clock = ["--lockstep" if lockstep else "--realtime"]
     plant_args = [*FORMATION, "plant", "--scenario", str(resolved), "--out", str(run_dir)]
-    plant_args += [*clock, "--progress"]
+    plant_args += [*clock, "--progress", "--supervised"]
     if gcs is not None:
         plant_args += ["--gcs", f"udpout:{gcs.host}:{gcs.port}"]
     print(
@@ -156,28 +159,17 @@ def run_formation(
     )
     if gcs is not None:
         print(f"  ground station link: udpout:{gcs.host}:{gcs.port}", file=terminal)
-    plant = Child("plant", plant_args, run_dir, capture_stdout=True)
-    companions = [
-        Child(
-            f"companion-{v.sysid}",
-            [
-                *FORMATION,
-                "companion",
-                "--scenario",
-                str(resolved),
-                "--uav",
-                str(v.sysid),
-                *clock,
-                "--stats",
-                str(run_dir / f"companion-{v.sysid}.json"),
-            ],
-            run_dir,
-            capture_stdout=False,
-        )
-        for v in scenario.vehicles
-        if v.companion
-    ]
+    plant = Child("plant", plant_args, run_dir, capture_stdout=True, control=True)
+
+    def start_companion(sysid: int, restarted: bool) -> Child:
+        args = [*FORMATION, "companion", "--scenario", str(resolved), "--uav", str(sysid)]
+        args += [*clock, "--stats", str(run_dir / f"companion-{sysid}.json")]
+        name = f"companion-{sysid}"
+        return Child(name, args, run_dir, capture_stdout=False, append_log=restarted)
+
+    supervisor = Supervisor(scenario, start_companion, plant)
     progress = Progress(terminal, scenario.duration_s)
+    lines = _LineReader(plant.stdout.fileno())
     failure = ""
     interrupted = False
     # A lockstep run takes as long as it takes; only a plant that stops progressing
@@ -189,29 +181,34 @@ def run_formation(
                 if signals:
                     interrupted = True
                     break
-                ready, _, _ = select.select([plant.stdout], [], [], 0.2)
-                if ready:
-                    line = plant.stdout.readline()
+                for line in lines.read(0.2):
                     if line.startswith("progress"):
                         progress.update(line)
                         deadline = time.monotonic() + STALL_S
-                dead = [c for c in companions if c.poll() is not None]
-                if dead:
-                    failure = f"{dead[0].name} exited with {dead[0].poll()}: {dead[0].log_tail()}"
-                    break
+                    elif line.startswith("event "):
+                        _on_event(supervisor, line, terminal)
+                        deadline = time.monotonic() + scenario.lockstep.startup_timeout_s + STALL_S
+                supervisor.check()
                 if time.monotonic() > deadline:
                     failure = f"the plant reported no progress for {STALL_S:g} s"
                     break
+            for line in lines.read(0.0):  # what the plant said as it ended
+                if line.startswith("event "):
+                    _on_event(supervisor, line, terminal)
+            supervisor.check()
         finally:
-            stop_all([plant, *companions])
+            stop_all([plant, *supervisor.live.values()])
             progress.done()
-            for child in (plant, *companions):
+            for child in (plant, *supervisor.children):
                 child.close()
     plant_code = plant.popen.returncode
     if plant_code not in (0, None) and not failure and not interrupted:
         failure = f"the plant exited with {plant_code}: {plant.log_tail()}"
+    failure = "; ".join(part for part in (failure, supervisor.failure()) if part)
     completed = not failure and not interrupted
     metrics = _results(scenario, run_dir, lockstep, terminal, plots)
+    for note in supervisor.notes():
+        print(f"note: {note}", file=terminal)
     if interrupted:
         message = "interrupted: results cover what was flown"
     elif failure:
@@ -219,6 +216,45 @@ def run_formation(
     else:
         message = "completed"
     return RunOutcome(run_dir, completed, metrics, message)
+
+
+def _on_event(supervisor: Supervisor, line: str, terminal: TextIO) -> None:
+    """``event KIND uav=SYSID t=SECONDS`` from the plant."""
+    words = line.split()
+    fields = dict(word.split("=", 1) for word in words[2:] if "=" in word)
+    try:
+        kind, sysid, t_s = words[1], int(fields["uav"]), float(fields["t"])
+    except (IndexError, KeyError, ValueError):
+        return
+    supervisor.on_event(kind, sysid, t_s)
+    print(f"\n  t = {t_s:7.2f} s: {kind.replace('_', ' ')} of UAV {sysid}", file=terminal)
+
+
+class _LineReader:
+    """Whole lines from a pipe, without blocking past a timeout."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        os.set_blocking(fd, False)
+        self._buffer = b""
+        self.closed = False
+
+    def read(self, timeout_s: float) -> list[str]:
+        if not self.closed:
+            ready, _, _ = select.select([self.fd], [], [], timeout_s)
+            while ready:
+                try:
+                    chunk = os.read(self.fd, 65536)
+                except BlockingIOError:
+                    break
+                if not chunk:
+                    self.closed = True
+                    break
+                self._buffer += chunk
+        elif timeout_s > 0:
+            time.sleep(timeout_s)
+        *lines, self._buffer = self._buffer.split(b"\n")
+        return [line.decode(errors="replace") for line in lines]
 
 
 def _results(

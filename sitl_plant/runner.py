@@ -310,6 +310,9 @@ class PlantRunner:
             return
         self.core.companion_died(index, delay)
         self._given_up.discard(index)
+        if self.progress is not None:
+            t = self.core.time_s
+            print(f"event companion_died uav={words[1]} t={t:.3f}", file=self.progress, flush=True)
 
     def _announce_events(self) -> None:
         for event in self.core.take_process_events():

@@ -1,0 +1,185 @@
+"""Issue 9 over real processes: impaired links, scripted events, a companion killed from outside."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from formation.fault_metrics import recovery_s
+from formation.inmemory import InMemoryFormation
+from formation.metrics import position_errors
+from formation.run_records import read_truth
+from formation.scenario import load_scenario, load_scenario_mapping
+from sitl_plant.core import TRUTH_COLUMNS
+from sitl_plant.records import format_truth_row
+from tests.support.ports import free_udp_block
+from tests.support.processes import FORMATION, started, wait_until
+from tests.support.scenarios import CONFIGS, scenario_dict, write_scenario
+
+pytestmark = pytest.mark.processes
+
+
+def run(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, int, str]:
+    path = write_scenario(tmp, data, f"{name}.yaml")
+    out = tmp / name
+    result = subprocess.run(
+        [*FORMATION, "run", str(path), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    return out, result.returncode, result.stdout + result.stderr
+
+
+def config(name: str) -> dict[str, Any]:
+    """``configs/<name>.yaml`` with its base merged in."""
+    return load_scenario_mapping(CONFIGS / f"{name}.yaml")
+
+
+def json_of(path: Path) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads(path.read_text())
+    return data
+
+
+def by_sysid(metrics: dict[str, Any]) -> dict[int, dict[str, Any]]:
+    return {v["sysid"]: v for v in metrics["vehicles"]}
+
+
+def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path: Path) -> None:
+    data = config("impaired-links")
+    gcs = ("--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}")  # so the gcs links carry traffic
+    a, code_a, out_a = run(tmp_path, data, "a", *gcs)
+    b, code_b, out_b = run(tmp_path, data, "b", *gcs)
+    assert (code_a, code_b) == (0, 0), out_a + out_b
+    assert (a / "truth.csv").read_bytes() == (b / "truth.csv").read_bytes()
+    m = json_of(a / "metrics.json")
+    assert m["settle_threshold_m"] == 1.0
+    assert m["late_or_missed_steps"] == 0  # a lost or late answer never stalls a step
+    for v in m["vehicles"]:
+        assert v["settling_time_s"] is not None and v["settling_time_s"] <= 6.0, v
+    assert m["formation_rms_error_last_10s_m"] <= 0.15
+    links = json_of(a / "counters.json")["links"]
+    for sysid in ("1", "2", "3", "4"):
+        for name in ("camera", "uplink", "downlink", "gcs"):
+            c = links[sysid][name]
+            assert c["sent"] > 1000, (sysid, name, c)
+            assert 0.17 <= c["lost_random"] / c["sent"] <= 0.23, (sysid, name, c)
+            assert c["duplicated"] > 0, (sysid, name, c)
+            assert 0.01 <= c["delay_s"]["p50"] <= 0.05, (sysid, name, c)
+            assert c["delay_s"]["max"] <= 0.05 + 1e-9, (sysid, name, c)
+
+
+def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
+    tmp_path: Path,
+) -> None:
+    data = config("events")
+    a, code_a, out_a = run(tmp_path, data, "a")
+    b, code_b, out_b = run(tmp_path, data, "b")
+    assert (code_a, code_b) == (0, 0), out_a + out_b
+    truth = (a / "truth.csv").read_bytes()
+    assert truth == (b / "truth.csv").read_bytes()
+    # One process, no sockets, the same cores: kill and restart land on the same step.
+    formation = InMemoryFormation.from_scenario(load_scenario(a / "scenario.yaml"))
+    rows = []
+    for _ in range(formation.plant.config.steps):
+        formation.step()
+        rows.extend(formation.plant.truth_rows)
+        formation.plant.truth_rows.clear()
+    in_memory = ",".join(TRUTH_COLUMNS) + "\n" + "".join(map(format_truth_row, rows))
+    assert truth == in_memory.encode()
+
+    counters = json_of(a / "counters.json")["vehicles"]
+    dt = 0.01
+    ((start4, end4),) = counters["4"]["failsafe_intervals_s"]
+    assert abs(start4 - (12.0 + 1.0)) <= dt + 1e-9  # outage from 12 s, COM_OF_LOSS_T 1 s
+    assert 13.5 < end4 <= 13.5 + 1.5  # re-engaged after the outage (1 Hz heartbeat)
+    ((start3, end3),) = counters["3"]["failsafe_intervals_s"]
+    assert abs(start3 - (15.0 + 1.0)) <= dt + 1e-9  # killed at 15 s
+    assert end3 is not None and end3 >= 18.0  # the restarted companion took control back
+
+    scenario = load_scenario(a / "scenario.yaml")
+    t = read_truth(a / "truth.csv")
+    errors = position_errors(scenario, t)
+    for sysid, e in errors.items():
+        back = recovery_s(e, 18.0, 1.0)
+        assert back is not None and back <= 8.0, (sysid, back)
+    # UAV 4 keeps tracking UAV 3 while UAV 3 is in failsafe: its error to UAV 3 is small
+    three, four = t.vehicles[3], t.vehicles[4]
+    during = (four.t_s >= 16.5) & (four.t_s < 18.0)
+    offset = np.array(scenario.vehicles[3].offset_ned_m)
+    to_three = np.linalg.norm(four.pos_ned_m[during] - three.pos_ned_m[during] - offset, axis=1)
+    assert to_three.max() < 0.5, to_three.max()
+    m = by_sysid(json_of(a / "metrics.json"))
+    assert m[2]["time_coasting_s"] > 0.5 and m[2]["time_lost_s"] > 0.5  # 2 s blind camera
+    assert abs(m[3]["time_in_failsafe_s"] - (end3 - start3)) < 1e-6
+    assert [e["kind"] for e in m[3]["events"]] == ["companion_kill", "companion_restart"]
+    stats3 = json_of(a / "companion-3.json")  # the restarted process wrote it
+    assert stats3["setpoints_sent"] < 1300  # from 18 s on
+    assert json_of(a / "companion-4.json")["reengagements"] == 1
+
+
+def _companion_pid(scenario: Path, sysid: int) -> int | None:
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            args = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"companion" in args and str(scenario).encode() in args:
+            i = args.index(b"--uav")
+            if args[i + 1] == str(sysid).encode():
+                return int(entry)
+    return None
+
+
+def _kill_companion_2(tmp: Path, data: dict[str, Any], name: str) -> tuple[Path, int, str]:
+    path = write_scenario(tmp, data, f"{name}.yaml")
+    out = tmp / name
+    args = [*FORMATION, "run", str(path), "--realtime", "--out", str(out)]
+    args += ["--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}"]
+    with started(args, tmp, name) as process:
+        resolved = out / "scenario.yaml"
+        pid = wait_until(lambda: _companion_pid(resolved, 2), 60, "companion 2 started")
+        tlog = out / "telemetry.tlog"  # written from the first step on
+        wait_until(lambda: tlog.exists() and tlog.stat().st_size > 0, 60, "the plant stepping")
+        time.sleep(5.0)
+        os.kill(pid, signal.SIGKILL)
+        code = process.wait(120)
+        return out, code, process.output()
+
+
+def test_a_companion_killed_from_outside_does_not_end_the_run(tmp_path: Path) -> None:
+    data = scenario_dict("case1", duration_s=16.0)
+    out, code, output = _kill_companion_2(tmp_path, data, "never")
+    assert code == 1, output
+    line = next(s for s in output.splitlines() if s.startswith("failed:"))
+    assert re.search(r"companion-2 died \(signal SIGKILL\) at t = \d+\.\d\d s", line), line
+    m = by_sysid(json_of(out / "metrics.json"))
+    assert json_of(out / "counters.json")["steps"] == 1600  # flew its whole duration
+    for sysid in (1, 3, 4):
+        assert m[sysid]["final_error_m"] < 0.5, m[sysid]
+    assert m[2]["time_in_failsafe_s"] > 5.0
+
+
+def test_a_killed_companion_is_restarted_on_failure_and_rejoins(tmp_path: Path) -> None:
+    data = scenario_dict("case1", duration_s=18.0, supervision={"restart": "on_failure"})
+    out, code, output = _kill_companion_2(tmp_path, data, "on_failure")
+    assert code == 0, output
+    note = next(s for s in output.splitlines() if "companion-2 died" in s)
+    died = float(re.search(r"at t = (\d+\.\d+) s", note).group(1))  # type: ignore[union-attr]
+    assert "restarted at t =" in note
+    scenario = load_scenario(out / "scenario.yaml")
+    errors = position_errors(scenario, read_truth(out / "truth.csv"))
+    back = recovery_s(errors[2], died, 1.0)
+    assert back is not None and back <= 10.0, back
