@@ -128,7 +128,8 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     assert json_of(a / "companion-4.json")["reengagements"] == 1
 
 
-def _companion_pid(scenario: Path, sysid: int) -> int | None:
+def _process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:
+    """The ``formation ROLE --scenario SCENARIO ...`` process whose arguments end so."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
             continue
@@ -136,11 +137,19 @@ def _companion_pid(scenario: Path, sysid: int) -> int | None:
             args = Path(f"/proc/{entry}/cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
-        if b"companion" in args and str(scenario).encode() in args:
-            i = args.index(b"--uav")
-            if args[i + 1] == str(sysid).encode():
+        if role in args and str(scenario).encode() in args:
+            i = args.index(role)
+            if all(a in args[i:] for a in extra):
                 return int(entry)
     return None
+
+
+def _companion_pid(scenario: Path, sysid: int) -> int | None:
+    pid = _process_pid(b"companion", scenario, b"--uav", str(sysid).encode())
+    if pid is None:
+        return None
+    args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    return pid if args[args.index(b"--uav") + 1] == str(sysid).encode() else None
 
 
 def _kill_companion_2(tmp: Path, data: dict[str, Any], name: str) -> tuple[Path, int, str]:
@@ -183,3 +192,21 @@ def test_a_killed_companion_is_restarted_on_failure_and_rejoins(tmp_path: Path) 
     errors = position_errors(scenario, read_truth(out / "truth.csv"))
     back = recovery_s(errors[2], died, 1.0)
     assert back is not None and back <= 10.0, back
+
+
+def test_a_plant_crash_still_ends_the_run_with_its_records(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1", duration_s=60.0), "crash.yaml")
+    out = tmp_path / "crash"
+    with started([*FORMATION, "run", str(path), "--out", str(out)], tmp_path, "crash") as p:
+        tlog = out / "telemetry.tlog"
+        wait_until(lambda: tlog.exists() and tlog.stat().st_size > 100_000, 60, "flying")
+        plant = wait_until(lambda: _process_pid(b"plant", out / "scenario.yaml"), 10, "plant")
+        os.kill(plant, signal.SIGKILL)
+        code = p.wait(60)
+        output = p.output()
+    assert code == 1, output
+    assert "failed: the plant exited with -9" in output
+    truth = read_truth(out / "truth.csv")  # what reached the disk, a cut last row dropped
+    assert truth.steps > 10
+    for sysid in (1, 2, 3, 4):  # stopped in order, each companion wrote its record
+        assert json_of(out / f"companion-{sysid}.json")["setpoints_sent"] > 10
