@@ -87,6 +87,8 @@ __all__ = [
     "format_summary",
     "percentiles",
     "position_errors",
+    "read_companion_stats",
+    "read_counters",
     "read_statuses",
     "read_truth",
     "reference_chain",
