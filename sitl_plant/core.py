@@ -57,6 +57,7 @@ from sitl_plant.config import PlantConfig
 from sitl_plant.dynamics import rk4_step
 from sitl_plant.events import EventSchedule, ProcessEvent
 from sitl_plant.history import StateHistory
+from sitl_plant.impairment import LinkImpairment
 from sitl_plant.link_layer import GCS_INBOUND, AnswerPredictor, LinkLayer
 from sitl_plant.links import Link
 from sitl_plant.telemetry_messages import Kinematics
@@ -438,8 +439,10 @@ class PlantCore:
     def _release(self, channel: Channel, index: int) -> None:
         """What an impaired channel delivers by now."""
         pipe = self.links.pipes.get((_LINK_OF[channel], index))
-        if pipe is None:
-            return
+        if pipe is not None:
+            self._released(channel, index, pipe)
+
+    def _released(self, channel: Channel, index: int, pipe: LinkImpairment) -> None:
         for data in pipe.deliver(self.time_s):
             if channel is Channel.LINK:
                 stamp = self.predictors[index].delivered(data)
@@ -449,14 +452,14 @@ class PlantCore:
 
     def _emit_step_outputs(self) -> None:
         self._process_events()
-        n = len(self.vehicles)
-        for i in range(n):
-            self._release(Channel.CAMERA, i)
+        outbound = self.links.outbound
+        for index, pipe in outbound["camera"]:
+            self._released(Channel.CAMERA, index, pipe)
         self._emit_camera_frame()
         step = self.step_index
-        for i in range(n):
-            self._release(Channel.LINK, i)
-            self._release(Channel.GCS, i)
+        for channel in (Channel.LINK, Channel.GCS):
+            for index, pipe in outbound[_LINK_OF[channel]]:
+                self._released(channel, index, pipe)
         for vehicle, k in zip(self.vehicles, self._kinematics, strict=True):
             i = vehicle.index
             if self.peer_heard[i]:

@@ -52,6 +52,12 @@ class LinkLayer:
             for code, link in enumerate(VEHICLE_LINKS):
                 self._add(link, index, getattr(vehicle.links, link), config.seed, code, schedule)
         self._add(GCS_INBOUND, 0, config.gcs_inbound, config.seed, len(VEHICLE_LINKS), schedule, n)
+        self.outbound: dict[str, list[tuple[int, LinkImpairment]]] = {
+            name: [(i, p) for (link, i), p in sorted(self.pipes.items()) if link == name]
+            for name in ("camera", "downlink", "gcs")
+        }
+        """The impaired channels the plant sends on, by name, with their vehicle index
+        (each step releases what they deliver)."""
 
     def _add(
         self,
