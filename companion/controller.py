@@ -1,10 +1,10 @@
-"""Two-layer sliding-mode formation controller (paper Section 3, as NOTES.md fixes it).
+"""Two-layer sliding-mode formation controller (paper Section 3, as docs/paper-notes.md fixes it).
 
 Outer loop, Eq. (33): with ``e = p_own - p_ref`` and ``p_ref = p_neighbour +
 offset`` (NED), the virtual input is ``u = v_ref - a tanh(rho e)`` per axis --
 the velocity the UAV should fly.
 
-Inner references (NOTES.md; Eq. 34's ``v_d = -u3 / sin(gamma_d)`` is singular
+Inner references (docs/paper-notes.md; Eq. 34's ``v_d = -u3 / sin(gamma_d)`` is singular
 in level flight): ``v_d = |u|``, ``chi_d = atan2(u2, u1)``,
 ``gamma_d = -atan2(u3, hypot(u1, u2))`` (z is down, gamma positive climbing).
 Where u has no direction (``|u|`` or its horizontal part ~0) the previous

@@ -6,7 +6,7 @@ Eqs. (4)/(6) is provided, with piecewise-constant white-acceleration process
 noise (the acceleration is constant over each prediction, zero-mean, with
 standard deviation sigma_a in m/s^2 -- the unit the scenarios give it in).
 The filter is filterpy's ``ExtendedKalmanFilter``; this module feeds it
-the measurement model NOTES.md fixes (Eqs. 7-9 as printed mix up B and H):
+the measurement model docs/paper-notes.md fixes (Eqs. 7-9 as printed mix up B and H):
 
 * ``z = (range, azimuth, elevation)`` of ``rel = p_neighbour - p_own`` in the
   observer's body frame, which is its velocity frame (roll 0, pitch gamma,

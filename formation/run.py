@@ -141,6 +141,7 @@ def run_formation(
     plots: bool = True,
 ) -> RunOutcome:
     """Fly the scenario; ``terminal`` None runs quietly, ``plots`` False skips the figures."""
+    started = time.monotonic()
     if terminal is None:
         terminal = io.StringIO()  # quiet: the summary is a few lines, kept and dropped
     if gcs is None and not lockstep:
@@ -206,7 +207,9 @@ def run_formation(
         failure = f"the plant exited with {plant_code}: {plant.log_tail()}"
     failure = "; ".join(part for part in (failure, supervisor.failure()) if part)
     completed = not failure and not interrupted
-    metrics = _results(scenario, run_dir, lockstep, terminal, plots)
+    metrics = _results(
+        scenario, run_dir, lockstep, terminal, plots, command_wall_s=time.monotonic() - started
+    )
     for note in supervisor.notes():
         print(f"note: {note}", file=terminal)
     if interrupted:
@@ -258,7 +261,12 @@ class _LineReader:
 
 
 def _results(
-    scenario: Scenario, run_dir: Path, lockstep: bool, terminal: TextIO, plots: bool
+    scenario: Scenario,
+    run_dir: Path,
+    lockstep: bool,
+    terminal: TextIO,
+    plots: bool,
+    command_wall_s: float | None = None,
 ) -> dict[str, Any] | None:
     """metrics.json and the plots from the run directory, and the summary on the terminal."""
     from formation.metrics import compute_metrics, format_summary, read_statuses, read_truth
@@ -282,6 +290,7 @@ def _results(
         {k: v for k, v in companion_stats.items() if v is not None},
         mode="lockstep" if lockstep else "realtime",
         wall_s=float(runner.get("wall_s") or 0.0),
+        command_wall_s=command_wall_s,
     )
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(format_summary(metrics), file=terminal)

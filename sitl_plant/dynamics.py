@@ -14,7 +14,7 @@ the step's result is clamped at 0. chi is not wrapped here (it is a
 continuous integral); telemetry wraps it.
 
 Two implementations with the same arithmetic: plain Python floats for small
-fleets and numpy across UAVs for large ones (../shared/FACTS.md: numpy
+fleets and numpy across UAVs for large ones (docs/speed.md: numpy
 wins above about ten UAVs).
 """
 

@@ -48,7 +48,7 @@ QUIET = dataclasses.replace(SCENARIO, differentiator_initialise_on_first_input=T
 
 
 def kinematics(s: State, a: Vec3) -> State:
-    """Eq. (1) with the speed guard of NOTES.md."""
+    """Eq. (1) with the speed guard of docs/paper-notes.md."""
     _, _, _, v, chi, gamma = s
     guarded = max(v, V_MIN)
     return (
