@@ -12,8 +12,12 @@ from typing import Any
 import pytest
 import yaml
 
+from formation.run_records import read_counters, read_statuses, read_truth
+from formation.scenario import load_scenario
+from sitl_plant.records import COUNTERS_FILE, TLOG_FILE, TRUTH_FILE
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
+from tests.test_honest_figures import assert_inputs_as_commanded, assert_paper_figures
 
 pytestmark = pytest.mark.processes
 
@@ -38,23 +42,29 @@ def metrics_of(run: Path) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize(
-    ("case", "duration_s", "settle_by_s", "rms_below_m"),
-    [("case1", 30.0, 6.0, 0.15), ("case2", 20.0, 8.0, 0.6), ("case3", 20.0, 8.0, 0.7)],
+    ("case", "settle_by_s", "rms_below_m"),
+    [("case1", 6.0, 0.15), ("case2", 8.0, 0.6), ("case3", 8.0, 0.7)],
 )
 def test_the_papers_cases_reach_their_formation(
-    tmp_path: Path, case: str, duration_s: float, settle_by_s: float, rms_below_m: float
+    tmp_path: Path, case: str, settle_by_s: float, rms_below_m: float
 ) -> None:
-    run, stdout = formation_run(tmp_path, scenario_dict(case, duration_s=duration_s), case)
+    run, stdout = formation_run(tmp_path, scenario_dict(case, duration_s=30.0), case)
     m = metrics_of(run)
-    assert (m["scenario"], m["mode"], m["steps"]) == (case, "lockstep", round(duration_s / 0.01))
+    assert (m["scenario"], m["mode"], m["steps"]) == (case, "lockstep", 3000)
     assert m["late_or_missed_steps"] == 0
-    for v in m["vehicles"]:
+    for v in m["vehicles"]:  # the paper's claims
         where = f"{case} UAV {v['sysid']}"
         assert v["settling_time_s"] is not None, where
         assert v["settling_time_s"] <= settle_by_s, where
         assert v["rms_error_last_10s_m"] < rms_below_m, where
-        assert max(v["max_abs_accel_m_s2"]) <= 5.0 + 1e-6, where
         assert v["setpoints_received"] == m["steps"], where
+    assert_paper_figures(case, m)  # this project's figures, to the step
+    assert_inputs_as_commanded(
+        load_scenario(run / "scenario.yaml"),
+        read_truth(run / TRUTH_FILE),
+        read_statuses(run / TLOG_FILE),
+        read_counters(run / COUNTERS_FILE),
+    )
     for plot in ("trajectories_3d", "inputs", "virtual_inputs", "inner_loop_errors",
                  "position_errors", "solve_time"):  # fmt: skip
         assert (run / f"{plot}.png").stat().st_size > 10_000

@@ -14,6 +14,7 @@ from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
 from tests.support.processes import FORMATION
 from tests.support.scenarios import scenario_dict, write_scenario
+from tests.test_honest_figures import assert_inputs_as_commanded, assert_paper_figures
 
 CASE1 = Path(__file__).resolve().parents[1] / "configs" / "case1.yaml"
 
@@ -34,8 +35,9 @@ def test_case1_reaches_its_formation_in_memory() -> None:
     for v in metrics["vehicles"]:
         assert v["settling_time_s"] is not None and v["settling_time_s"] <= 6.0, v
         assert v["rms_error_last_10s_m"] < 0.15, v
-        assert max(v["max_abs_accel_m_s2"]) <= 5.0 + 1e-6, v
         assert v["status_samples"] == 3000, v
+    assert_paper_figures("case1", metrics)
+    assert_inputs_as_commanded(scenario, truth, statuses, counters)
     leader = metrics["vehicles"][0]
     assert leader["role"] == "leader"
     assert leader["final_error_m"] < 0.01

@@ -23,6 +23,7 @@ from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import COUNTERS_FILE, TLOG_FILE, TRUTH_FILE, format_truth_row
 from tests.support.scenarios import scenario_dict
+from tests.test_honest_figures import assert_inputs_as_commanded
 
 DT = 0.01
 STAMP = struct.Struct(">Q")
@@ -594,7 +595,18 @@ def test_a_real_case1_run_settles_and_every_uav_is_accounted_for(
         assert v["solve_time_us"]["count"] == 800
         assert v["setpoints_received"] == 800
         assert 0.0 <= v["saturated_fraction"] < 1.0
-        assert all(a <= 5.0 for a in v["max_abs_accel_m_s2"])
+    # The applied input's peak is the commanded one's (read from another file), and the
+    # commands, before the plant's clip, stay within the companions' saturation.
+    statuses = metrics.read_statuses(run_dir / TLOG_FILE)
+    for sysid, v in vehicles.items():
+        peak = np.max(np.abs(statuses[sysid].accel_cmd_m_s2), axis=0)
+        assert v["max_abs_accel_m_s2"] == pytest.approx(peak, rel=1e-5)  # 6 digits
+    assert_inputs_as_commanded(
+        scenario,
+        metrics.read_truth(run_dir / TRUTH_FILE),
+        statuses,
+        metrics.read_counters(run_dir / COUNTERS_FILE),
+    )
     assert result["formation_rms_error_last_10s_m"] is not None
     path = metrics.write_metrics(run_dir, result)
     assert json.loads(path.read_text()) == result
