@@ -164,7 +164,7 @@ def test_a_companion_survives_any_message_from_its_autopilot_or_camera(
     counters = core.counters_dict()
     types = [m.get_type() for m in batch]
     used = ("LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "COMMAND_ACK")
-    ignored = sum(n for key, n in counters.items() if key.startswith("ignored_"))
+    ignored = sum(n for k, n in counters.items() if k.startswith("ignored_") and isinstance(n, int))
     assert ignored == sum(t not in used for t in types)
     assert counters["telemetry_refused"] == sum(map(non_finite_pose, batch))
     bearings_of_its_own = [m for m in batch if is_bearing_of(m, 1)]
@@ -212,7 +212,7 @@ def non_finite_pose(msg: Any) -> bool:
 
 
 def is_bearing_of(msg: Any, observer: int) -> bool:
-    return msg.get_type() == "CAMERA_RELATIVE_BEARING" and msg.observer_sysid == observer
+    return bool(msg.get_type() == "CAMERA_RELATIVE_BEARING" and msg.observer_sysid == observer)
 
 
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=32)

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -98,7 +99,7 @@ def test_mavsdk_discovers_every_uav_reads_position_and_attitude_and_arms_one(
             assert abs(later[i].latitude_deg - 47.397742) < 0.01
             # The body frame is the velocity frame: yaw is the course the vehicle flies,
             # which MAVSDK also has from the velocity it reports (a different message).
-            velocity = until(lambda i=i: flying(telemetry[i]), 10, f"UAV {i}'s ground speed")
+            velocity = until(partial(flying, telemetry[i]), 10, f"UAV {i}'s ground speed")
             course_deg = math.degrees(math.atan2(velocity.east_m_s, velocity.north_m_s))
             attitude = telemetry[i].attitude_euler()
             off_deg = (attitude.yaw_deg - course_deg + 180) % 360 - 180
