@@ -542,8 +542,10 @@ class PlantCore:
         return out
 
     def _process_events(self) -> None:
+        if not self.schedule.process and not self._restarts:
+            return
         step = self.step_index
-        due = list(self.schedule.process_events(step)) if self.schedule.any else []
+        due = list(self.schedule.process_events(step))
         due += [ProcessEvent("companion_restart", i, step) for i in self._restarts.pop(step, [])]
         for event in due:
             if event.kind == "companion_kill":
