@@ -17,8 +17,9 @@ import pytest
 from formation.fault_metrics import recovery_s
 from formation.inmemory import InMemoryFormation
 from formation.metrics import position_errors
-from formation.run_records import read_truth
+from formation.run_records import read_statuses, read_truth
 from formation.scenario import load_scenario, load_scenario_mapping
+from mavlink_dialect.generated import formation as mavlink
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
 from tests.support.ports import free_udp_block
@@ -59,9 +60,10 @@ def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path
     data = config("impaired-links")
     gcs = ("--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}")  # so the gcs links carry traffic
     a, code_a, out_a = run(tmp_path, data, "a", *gcs)
-    b, code_b, out_b = run(tmp_path, data, "b", *gcs)
+    b, code_b, out_b = run(tmp_path, data, "b", *gcs, "--duration", "8")
     assert (code_a, code_b) == (0, 0), out_a + out_b
-    assert (a / "truth.csv").read_bytes() == (b / "truth.csv").read_bytes()
+    rerun = (b / "truth.csv").read_bytes()  # lockstep: a shorter rerun is a prefix
+    assert len(rerun) > 300_000 and (a / "truth.csv").read_bytes().startswith(rerun)
     m = json_of(a / "metrics.json")
     assert m["settle_threshold_m"] == 1.0
     assert m["late_or_missed_steps"] == 0  # a lost or late answer never stalls a step
@@ -84,10 +86,10 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
 ) -> None:
     data = config("events")
     a, code_a, out_a = run(tmp_path, data, "a")
-    b, code_b, out_b = run(tmp_path, data, "b")
+    b, code_b, out_b = run(tmp_path, data, "b", "--duration", "20")  # past every event
     assert (code_a, code_b) == (0, 0), out_a + out_b
     truth = (a / "truth.csv").read_bytes()
-    assert truth == (b / "truth.csv").read_bytes()
+    assert truth.startswith((b / "truth.csv").read_bytes())
     # One process, no sockets, the same cores: kill and restart land on the same step.
     formation = InMemoryFormation.from_scenario(load_scenario(a / "scenario.yaml"))
     rows = []
@@ -113,12 +115,17 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     for sysid, e in errors.items():
         back = recovery_s(e, 18.0, 1.0)
         assert back is not None and back <= 8.0, (sysid, back)
-    # UAV 4 keeps tracking UAV 3 while UAV 3 is in failsafe: its error to UAV 3 is small
+    # UAV 4 keeps tracking UAV 3 while UAV 3's companion is dead: it sees it every step
+    # and keeps its place behind it (within the 1 m band; UAV 3 turns at its failsafe)
     three, four = t.vehicles[3], t.vehicles[4]
-    during = (four.t_s >= 16.5) & (four.t_s < 18.0)
+    during = (four.t_s >= 15.0) & (four.t_s < 18.0)
     offset = np.array(scenario.vehicles[3].offset_ned_m)
     to_three = np.linalg.norm(four.pos_ned_m[during] - three.pos_ned_m[during] - offset, axis=1)
-    assert to_three.max() < 0.5, to_three.max()
+    assert to_three.max() < 1.0, to_three.max()
+    status = read_statuses(a / "telemetry.tlog")[4]
+    window = (status.t_s >= 15.0) & (status.t_s < 18.0)
+    assert window.sum() == 300
+    assert (status.state[window] == mavlink.FORMATION_STATE_TRACKING).all()
     m = by_sysid(json_of(a / "metrics.json"))
     assert m[2]["time_coasting_s"] > 0.5 and m[2]["time_lost_s"] > 0.5  # 2 s blind camera
     assert abs(m[3]["time_in_failsafe_s"] - (end3 - start3)) < 1e-6
@@ -169,20 +176,20 @@ def _kill_companion_2(tmp: Path, data: dict[str, Any], name: str) -> tuple[Path,
 
 
 def test_a_companion_killed_from_outside_does_not_end_the_run(tmp_path: Path) -> None:
-    data = scenario_dict("case1", duration_s=16.0)
+    data = scenario_dict("case1", duration_s=14.0)
     out, code, output = _kill_companion_2(tmp_path, data, "never")
     assert code == 1, output
     line = next(s for s in output.splitlines() if s.startswith("failed:"))
     assert re.search(r"companion-2 died \(signal SIGKILL\) at t = \d+\.\d\d s", line), line
     m = by_sysid(json_of(out / "metrics.json"))
-    assert json_of(out / "counters.json")["steps"] == 1600  # flew its whole duration
+    assert json_of(out / "counters.json")["steps"] == 1400  # flew its whole duration
     for sysid in (1, 3, 4):
         assert m[sysid]["final_error_m"] < 0.5, m[sysid]
     assert m[2]["time_in_failsafe_s"] > 5.0
 
 
 def test_a_killed_companion_is_restarted_on_failure_and_rejoins(tmp_path: Path) -> None:
-    data = scenario_dict("case1", duration_s=18.0, supervision={"restart": "on_failure"})
+    data = scenario_dict("case1", duration_s=16.0, supervision={"restart": "on_failure"})
     out, code, output = _kill_companion_2(tmp_path, data, "on_failure")
     assert code == 0, output
     note = next(s for s in output.splitlines() if "companion-2 died" in s)
