@@ -45,9 +45,15 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 def _add_clock(parser: argparse.ArgumentParser) -> None:
     clock = parser.add_mutually_exclusive_group()
     clock.add_argument(
-        "--lockstep", dest="lockstep", action="store_true", default=True, help="(default)"
+        "--lockstep",
+        dest="lockstep",
+        action="store_true",
+        default=True,
+        help="step when every companion has answered (default; runs repeat exactly)",
     )
-    clock.add_argument("--realtime", dest="lockstep", action="store_false")
+    clock.add_argument(
+        "--realtime", dest="lockstep", action="store_false", help="step on the wall clock"
+    )
 
 
 def _add_overrides(parser: argparse.ArgumentParser) -> None:
@@ -245,8 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument(
         "--supervised",
         action="store_true",
-        help="print process events on stdout and read 'died SYSID [RESTART_AFTER_S]' on stdin "
-        "(formation run's supervision)",
+        help="print 'event KIND uav=SYSID t=S' lines on stdout and read 'died SYSID "
+        "[RESTART_AFTER_S]' lines on stdin (formation run's supervision)",
     )
     _add_overrides(plant)
     _add_parent_pid(plant)
@@ -272,7 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_parent_pid(companion)
     companion.set_defaults(func=cmd_companion, lockstep_flag=None)
 
-    run = sub.add_parser("run", help="fly a scenario: the plant and one companion per UAV")
+    run = sub.add_parser(
+        "run",
+        help="fly a scenario: the plant and one companion per UAV",
+        epilog="exit status: 0 completed, 1 failed (the plant failed, or a companion died "
+        "and no restart made good), 2 bad input, 130 interrupted",
+    )
     run.add_argument("scenario", metavar="SCENARIO")
     _add_clock(run)
     run.add_argument("--out", metavar="DIR", help="run directory (default runs/NAME-UTCTIME)")

@@ -50,16 +50,35 @@ def _tuples(value: Any) -> Any:
     return value
 
 
-def key_path(loc: tuple[int | str, ...]) -> str:
-    """``('vehicles', 2, 'sysid')`` -> ``vehicles[2].sysid``."""
+def key_path(loc: tuple[int | str, ...], data: Any = None) -> str:
+    """``('vehicles', 2, 'sysid')`` -> ``vehicles[2].sysid``. With the validated ``data``,
+    a segment that is no key of its mapping but one of its values -- the variant pydantic
+    names for a tagged union, e.g. an event's ``kind`` -- is left out: nobody wrote it."""
     out = ""
+    node = data
     for part in loc:
+        if isinstance(node, dict) and isinstance(part, str) and part not in node:
+            if part in node.values():
+                continue
+            node = None
+        elif isinstance(node, dict | tuple | list):
+            try:
+                node = node[part]  # type: ignore[index]
+            except (KeyError, IndexError, TypeError):
+                node = None
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out
 
 
 CLEARER = {"extra_forbidden": "unknown key", "missing": "missing (required)"}
 """pydantic messages that say less than they could, by error type."""
+
+
+def _message(error: Any) -> str:
+    if error["type"] == "union_tag_invalid":
+        ctx = error.get("ctx") or {}
+        return f"{ctx.get('tag')!r} is not one of {ctx.get('expected_tags')}"
+    return CLEARER.get(error["type"], str(error["msg"]).removeprefix("Value error, "))
 
 
 def validate(
@@ -74,9 +93,9 @@ def validate(
         return model.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        message = CLEARER.get(first["type"], str(first["msg"]).removeprefix("Value error, "))
+        message = _message(first)
         loc = tuple(first["loc"])
-        where = key_path(loc)
+        where = key_path(loc, data)
         more = len(exc.errors()) - 1
         suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
         location = f"{where}: " if where else ""

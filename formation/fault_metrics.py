@@ -8,6 +8,7 @@
   the next one, at most ``STATUS_GAP_CAP_S`` (statuses lost on an impaired
   uplink leave gaps; a dead companion sends none, and its last state must not
   fill the silence).
+* ``link_loss_fraction`` -- per channel, what was lost over what was sent.
 * ``events`` -- each scripted event of that UAV with ``recovery_s``: the time
   from the event's end until the UAV's formation error is below the settling
   threshold (strictly) and stays below for ``RECOVERY_HOLD_S`` or to the end
@@ -67,18 +68,33 @@ def recovery_s(errors: ErrorSeries, end_s: float, threshold_m: float) -> float |
     return None
 
 
+def link_loss_fraction(links: Mapping[str, Any]) -> dict[str, float | None]:
+    """Each channel's lost datagrams (randomly, in bursts, in the queue, in outages) over
+    those sent; None for a channel that carried nothing."""
+    out = {}
+    for name, c in sorted(links.items()):
+        lost = sum(int(c.get(k, 0)) for k in ("lost_random", "lost_burst", "lost_queue"))
+        lost += int(c.get("lost_outage", 0))
+        sent = int(c.get("sent", 0))
+        out[name] = _round(lost / sent) if sent else None
+    return out
+
+
 def fault_metrics(
     sysid: int,
     errors: ErrorSeries,
     status: StatusSeries | None,
     vehicle_counters: Mapping[str, Any],
+    links: Mapping[str, Any],
     events: Sequence[EventConfig],
     threshold_m: float,
     t_end_s: float,
 ) -> dict[str, Any]:
-    """The fault figures of UAV ``sysid`` (``metrics.json``, per vehicle)."""
+    """The fault figures of UAV ``sysid`` (``metrics.json``, per vehicle); ``links`` is
+    its ``counters.json`` ``links`` entry."""
     failsafe = time_in_failsafe_s(vehicle_counters.get("failsafe_intervals_s", []), t_end_s)
     return {
+        "link_loss_fraction": link_loss_fraction(links),
         "time_in_failsafe_s": _round(failsafe),
         "time_coasting_s": _round(time_in_state_s(status, mavlink.FORMATION_STATE_COASTING)),
         "time_lost_s": _round(time_in_state_s(status, mavlink.FORMATION_STATE_LOST)),
@@ -90,7 +106,7 @@ def fault_metrics(
                 "recovery_s": _round(recovery_s(errors, event_end_s(e), threshold_m)),
             }
             for e in events
-            if e.uav == sysid
+            if e.uav == sysid and e.t_s < t_end_s
         ],
     }
 

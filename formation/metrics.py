@@ -312,6 +312,7 @@ def compute_metrics(
                 series,
                 statuses.get(v.sysid),
                 (counters.get("vehicles") or {}).get(str(v.sysid)) or {},
+                (counters.get("links") or {}).get(str(v.sysid)) or {},
                 scenario.events,
                 threshold,
                 t_end if t_end is not None else 0.0,

@@ -230,7 +230,7 @@ def _on_event(supervisor: Supervisor, line: str, terminal: TextIO) -> None:
     except (IndexError, KeyError, ValueError):
         return
     supervisor.on_event(kind, sysid, t_s)
-    print(f"\n  t = {t_s:7.2f} s: {kind.replace('_', ' ')} of UAV {sysid}", file=terminal)
+    print(f"\n  t = {t_s:7.2f} s: UAV {sysid}: {kind.replace('_', ' ')}", file=terminal)
 
 
 class _LineReader:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from companion.config import (
     CompanionConfig,
@@ -133,8 +133,8 @@ class Scenario(Model):
         if not isinstance(data, dict) or not isinstance(data.get("vehicles"), list | tuple):
             return data
         defaults = data.get("links")
-        if not isinstance(defaults, dict):
-            return data
+        if not isinstance(defaults, dict) or not _valid(LinksConfig, defaults):
+            return data  # an error in ``links`` itself is reported at ``links``
         vehicles = []
         for entry in data["vehicles"]:
             if isinstance(entry, dict):
@@ -164,15 +164,14 @@ class Scenario(Model):
         return self
 
     def _check_events(self, by_sysid: dict[int, int]) -> None:
-        """Events name existing UAVs within the run; a restart follows a kill of the same
-        companion, and a kill finds it alive."""
+        """Events name existing UAVs; a restart follows a kill of the same companion, and
+        a kill finds it alive. An event at or after ``duration_s`` does not happen (a
+        shorter trial run of a scenario stays valid)."""
         alive = {v.sysid: v.companion for v in self.vehicles}
         for i, event in sorted(enumerate(self.events), key=lambda e: e[1].t_s):
             where = f"events[{i}]"
             if event.uav not in by_sysid:
                 raise ValueError(f"{where}.uav: UAV {event.uav} does not exist")
-            if event.t_s >= self.duration_s:
-                raise ValueError(f"{where}.t_s: {event.t_s:g} is not before duration_s")
             if isinstance(event, CompanionKill):
                 if not alive[event.uav]:
                     raise ValueError(f"{where}: UAV {event.uav} has no running companion to kill")
@@ -219,6 +218,14 @@ class Scenario(Model):
 
     def limits(self, index: int) -> VehicleLimits:
         return self.vehicles[index].limits or self.vehicle_defaults.limits
+
+
+def _valid(model: type[Model], data: dict[str, Any]) -> bool:
+    try:
+        model.model_validate(data)
+    except ValidationError:
+        return False
+    return True
 
 
 def _check_role(index: int, v: VehicleEntry, by_sysid: dict[int, int], has_path: bool) -> None:

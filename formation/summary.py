@@ -67,12 +67,35 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
                 f" (initial error {_fmt(v.get('initial_error_m'), '.3f')} m < {threshold:g} m):"
                 " settle_s 0 is no convergence"
             )
+        faults = _faults(v)
+        if faults:
+            lines.append(f"UAV {v['sysid']}: {faults}")
         if v.get("a_max_changed"):
             lines.append(
                 f"UAV {v['sysid']}: input bounds changed by PARAM_SET during the run"
                 f" (at the end {v.get('a_max_m_s2')} m/s^2); sat_% uses the bounds in force"
             )
     return "\n".join(lines)
+
+
+def _faults(v: Mapping[str, Any]) -> str:
+    """What faults did to one UAV, or "" if nothing happened to it."""
+    parts = []
+    for key, name in (
+        ("time_in_failsafe_s", "failsafe"),
+        ("time_coasting_s", "coasting"),
+        ("time_lost_s", "reference lost"),
+    ):
+        if v.get(key):
+            parts.append(f"{name} {v[key]:.2f} s")
+    losses = {ch: f for ch, f in (v.get("link_loss_fraction") or {}).items() if f}
+    if losses:
+        parts.append("lost " + ", ".join(f"{100 * f:.1f} % {ch}" for ch, f in losses.items()))
+    for e in v.get("events") or []:
+        back = e.get("recovery_s")
+        after = "never back" if back is None else f"back below the band {back:.2f} s after"
+        parts.append(f"{e['kind'].replace('_', ' ')} at {e['t_s']:g} s: {after}")
+    return "; ".join(parts)
 
 
 def _fmt(value: float | None, spec: str) -> str:

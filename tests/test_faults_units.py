@@ -53,14 +53,17 @@ def test_vehicle_links_override_the_scenarios_key_by_key() -> None:
     ("events", "message"),
     [
         ([{"t_s": 1, "uav": 9, "kind": "camera_blackout", "duration_s": 1}], "UAV 9"),
-        ([{"t_s": 99, "uav": 2, "kind": "companion_kill"}], "not before duration_s"),
         ([{"t_s": 1, "uav": 2, "kind": "companion_restart"}], "kill it first"),
         (
             [{"t_s": 1, "uav": 2, "kind": "companion_kill"}] * 2,
             "no running companion",
         ),
         ([{"t_s": 1, "uav": 2, "kind": "link_outage", "duration_s": 1, "links": []}], "links"),
-        ([{"t_s": 1, "uav": 2, "kind": "meteor"}], "kind"),
+        ([{"t_s": 1, "uav": 2, "kind": "meteor"}], "events[0]: 'meteor' is not one of"),
+        (
+            [{"t_s": 1, "uav": 2, "kind": "camera_blackout"}],
+            "events[0].duration_s: missing",  # the union's tag is no key the user wrote
+        ),
     ],
 )
 def test_impossible_events_are_refused_with_their_key(
@@ -69,6 +72,20 @@ def test_impossible_events_are_refused_with_their_key(
     with pytest.raises(ConfigError, match="events") as caught:
         scenario(events=events)
     assert message in str(caught.value)
+
+
+def test_a_bad_scenario_wide_link_is_reported_at_its_own_key() -> None:
+    with pytest.raises(ConfigError) as caught:
+        scenario(links={"camera": {"loss": 1.5}})
+    assert ": links.camera.loss: " in str(caught.value)
+    assert "more problem" not in str(caught.value)
+
+
+def test_an_event_past_the_end_is_valid_and_does_not_happen() -> None:
+    s = scenario(duration_s=1.0, events=[{"t_s": 5.0, "uav": 3, "kind": "companion_kill"}])
+    formation = InMemoryFormation.from_scenario(s)
+    formation.run()
+    assert formation.plant.dead == set() and 2 in formation.companions
 
 
 def test_the_lockstep_barrier_owes_exactly_what_companions_answer_over_impaired_links() -> None:
