@@ -74,7 +74,10 @@ MAX_PENDING_FRAMES = 64
 TELEMETRY_STALE_S = 1.0
 """Lockstep: without telemetry for this long the companion announces itself again."""
 REBOOT_BACKWARDS_MS = 1000
-"""A telemetry stamp this far behind the latest means the autopilot restarted."""
+"""A telemetry stamp this far behind the latest may mean the autopilot restarted..."""
+REBOOT_CONFIRMATIONS = 3
+"""...when this many positions in a row say so (one late datagram on a link that delays
+and reorders is only out of order)."""
 TRACKING_TIMEOUT_S = 0.1
 """A reference not measured for longer than this is coasting."""
 HEARTBEAT_PERIOD_S = 1.0
@@ -173,6 +176,8 @@ class CompanionCore:
         self._last_frame_now_s: float | None = None
         self._next_vehicle_heartbeat_s = 0.0
         """Vehicle time: heartbeats once lockstep telemetry flows."""
+        self._backwards = 0
+        """Positions in a row stamped long before the latest (see REBOOT_CONFIRMATIONS)."""
 
     # -- time ---------------------------------------------------------------------
 
@@ -239,8 +244,12 @@ class CompanionCore:
             if msg_type == "LOCAL_POSITION_NED":
                 latest = self.own.latest
                 if latest and msg.time_boot_ms < latest.time_boot_ms - REBOOT_BACKWARDS_MS:
-                    self.counters["autopilot_restarts"] += 1
-                    self._start_flight()
+                    self._backwards += 1
+                    if self._backwards >= REBOOT_CONFIRMATIONS:
+                        self.counters["autopilot_restarts"] += 1
+                        self._start_flight()
+                else:
+                    self._backwards = 0
                 self.own.on_local_position(msg)
                 self._telemetry_now_s = now_s
             elif msg_type == "ATTITUDE":

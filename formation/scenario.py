@@ -94,8 +94,11 @@ class SupervisionConfig(Model):
     restart: Literal["never", "on_failure"] = "never"
     """``on_failure``: start a new companion for that UAV; ``never``: the UAV's autopilot
     is left to its failsafe, and the run ends with exit status 1."""
-    restart_delay_s: float = Field(default=1.0, ge=0)
+    restart_delay_s: float = Field(default=1.0, ge=0, le=86400)
     """Simulation time from the death to the restart."""
+    max_restarts: int = Field(default=3, ge=0)
+    """Restarts of one UAV's companion at most: one that dies at every start is left
+    dead after these."""
 
 
 class Scenario(Model):
@@ -137,10 +140,10 @@ class Scenario(Model):
             return data  # an error in ``links`` itself is reported at ``links``
         vehicles = []
         for entry in data["vehicles"]:
-            if isinstance(entry, dict):
-                own = entry.get("links")
-                links = _merged(defaults, own) if isinstance(own, dict) else defaults
+            if isinstance(entry, dict) and isinstance(entry.get("links", {}), dict):
+                links = _merged(defaults, entry.get("links", {}))
                 entry = {**entry, "links": links}  # noqa: PLW2901
+            # else a vehicle's own ``links`` that is no mapping is refused at its key
             vehicles.append(entry)
         return {**data, "vehicles": tuple(vehicles)}
 

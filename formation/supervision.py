@@ -59,9 +59,10 @@ class Supervisor:
         }
         self.gone: list[Child] = []
         self._killed: set[int] = set()
-        """Companions killed by a scripted event: their death is expected."""
+        """``id`` of the processes killed by a scripted event: their death is expected."""
         self.deaths: list[Death] = []
-        self.restarts = 0
+        self.restarts: dict[int, int] = {}
+        """Restarts asked for after unplanned deaths, per UAV."""
 
     @property
     def children(self) -> list[Child]:
@@ -72,12 +73,11 @@ class Supervisor:
         if kind == "companion_kill":
             child = self.live.get(sysid)
             if child is not None:
-                self._killed.add(sysid)
+                self._killed.add(id(child))
                 child.kill()
         elif kind == "companion_restart":
             self._retire(sysid)
             self.live[sysid] = self._start(sysid, True)
-            self.restarts += 1
             for death in self.deaths:
                 if death.sysid == sysid and death.restarted_t_s is None:
                     death.restarted_t_s = t_s
@@ -93,11 +93,16 @@ class Supervisor:
             if code is None:
                 continue
             self._retire(sysid)
-            if sysid in self._killed:
-                self._killed.discard(sysid)
+            if id(child) in self._killed:
                 continue
             self.deaths.append(Death(sysid, child.name, code))
-            restart = self.supervision.restart == "on_failure"
+            restarts = self.restarts.get(sysid, 0)
+            restart = (
+                self.supervision.restart == "on_failure"
+                and restarts < self.supervision.max_restarts
+            )
+            if restart:
+                self.restarts[sysid] = restarts + 1
             delay = f" {self.supervision.restart_delay_s!r}" if restart else ""
             self.plant.send(f"died {sysid}{delay}")
 
@@ -105,6 +110,7 @@ class Supervisor:
         child = self.live.pop(sysid, None)
         if child is not None:
             self.gone.append(child)
+            child.poll()  # reaped if it has exited
 
     def failure(self) -> str:
         """What makes the run fail: deaths not made good by a restart."""

@@ -94,7 +94,7 @@ class Channel(enum.Enum):
     CAMERA = "camera"
     """Vehicle ``index``'s camera stream (to its configured camera address)."""
     GCS = "gcs"
-    """The ground-station link (``index`` is unused, 0)."""
+    """The ground-station link (``index``: the vehicle whose traffic it is)."""
 
 
 _LINK_OF = {Channel.LINK: "downlink", Channel.CAMERA: "camera", Channel.GCS: "gcs"}
@@ -148,6 +148,8 @@ class PlantCore:
         self._restarts: dict[int, list[int]] = {}
         """Restarts asked for by the runner (``companion_died``): step -> vehicle indices."""
         self.process_events: list[ProcessEvent] = []
+        self._last_telemetry: list[bytes | None] = [None] * n
+        """The last telemetry datagram each companion was given (``keepalive``)."""
         self.frame_index = 0
         self.counters: Counter[str] = Counter()
         self.outgoing: list[Datagram] = []
@@ -231,6 +233,17 @@ class PlantCore:
             if owed and i not in self.missed and i not in self.dead and i not in self.rejoining
         ]
 
+    def keepalive(self) -> None:
+        """While the plant waits (for a restarted companion), give every other companion
+        its last telemetry datagram again, past the link's model: the same stamp asks for
+        no answer, and a companion that hears nothing for a second would announce itself
+        on its own clock -- datagrams no step paces, which must not draw from a link's
+        random stream. Not logged (the tlog has them once)."""
+        for i, data in enumerate(self._last_telemetry):
+            if data is not None and i not in self.dead and i not in self.rejoining:
+                self.outgoing.append(Datagram(Channel.LINK, i, data))
+                self.counters["lockstep_keepalives"] += 1
+
     def rejoin_pending(self) -> list[int]:
         """Vehicles whose restarted companion the plant waits for before it steps on
         (in lockstep, so that the new process joins at the same step in every run)."""
@@ -258,8 +271,11 @@ class PlantCore:
                 self.links.counted("uplink", index)
             return self._deliver_link(index, data)
         arrived = self.arrival_codecs[index].decode(data).messages
+        vehicle = self.vehicles[index]
         for msg in arrived:
-            if msg.get_msgId() == MSG_ID_SET_POSITION_TARGET_LOCAL_NED:
+            if msg.get_msgId() == MSG_ID_SET_POSITION_TARGET_LOCAL_NED and vehicle.addressed(
+                int(msg.target_system), int(msg.target_component)
+            ):
                 self._answer(index, int(msg.time_boot_ms))
         if arrived:
             self._heard(index)
@@ -434,20 +450,16 @@ class PlantCore:
             self.outgoing.append(Datagram(channel, index, data))
             return
         pipe.send(data, self.time_s, outage=self.schedule.out(link, index, self.step_index))
-        self._release(channel, index)
-
-    def _release(self, channel: Channel, index: int) -> None:
-        """What an impaired channel delivers by now."""
-        pipe = self.links.pipes.get((_LINK_OF[channel], index))
-        if pipe is not None:
-            self._released(channel, index, pipe)
+        self._released(channel, index, pipe)
 
     def _released(self, channel: Channel, index: int, pipe: LinkImpairment) -> None:
+        """What an impaired channel delivers by now."""
         for data in pipe.deliver(self.time_s):
             if channel is Channel.LINK:
                 stamp = self.predictors[index].delivered(data)
                 if stamp is not None:
                     self.owed[index].add(stamp)
+                    self._last_telemetry[index] = data
             self.outgoing.append(Datagram(channel, index, data))
 
     def _emit_step_outputs(self) -> None:
@@ -481,6 +493,7 @@ class PlantCore:
         self._send(Channel.LINK, vehicle.index, frames)
         if self.links.pipe("downlink", vehicle.index) is None:
             self.owed[vehicle.index].add(ms)  # else the predictor says what is owed
+            self._last_telemetry[vehicle.index] = self.outgoing[-1].data
 
     def _camera_due(self) -> bool:
         rate = self.config.camera.rate_hz * self.dt_s
@@ -534,7 +547,8 @@ class PlantCore:
             self.rejoining.discard(index)
             self.counters["companions_died"] += 1
         if restart_after_s is not None:
-            step = self.step_index + max(1, math.ceil(restart_after_s / self.dt_s - 1e-9))
+            steps = min(restart_after_s, self.config.duration_s) / self.dt_s
+            step = self.step_index + max(1, math.ceil(steps - 1e-9))
             self._restarts.setdefault(step, []).append(index)
 
     def take_process_events(self) -> list[ProcessEvent]:

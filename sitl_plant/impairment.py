@@ -36,7 +36,7 @@ A probability of 0 or 1 draws nothing, nor does a feature left unset, and a
 datagram once lost draws nothing more: the stream of draws is a function of
 the configuration, the seed and the calls, so a run repeats exactly. The
 counters keep ``sent + duplicated == delivered + pending + all lost``. The
-delay percentiles are of the scheduled delay (due time - send time, so
+delay percentiles (to ``DELAY_BIN_S``) are of the scheduled delay (due time - send time, so
 queueing in the bucket included) of the datagrams delivered so far,
 independent of how often the caller polls.
 """
@@ -44,8 +44,7 @@ independent of how often the caller polls.
 from __future__ import annotations
 
 import heapq
-from array import array
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Iterator
 
 import numpy as np
@@ -53,6 +52,8 @@ from pydantic import Field
 
 from mavlink_dialect.config_base import Model
 
+DELAY_BIN_S = 1e-4
+"""Resolution of the delay percentiles (the maximum is exact)."""
 DUE_TOLERANCE_S = 1e-9
 """A datagram due this little after ``now_s`` is delivered at ``now_s``."""
 
@@ -129,8 +130,9 @@ class LinkImpairment:
         "_burst",
         "_corrupt",
         "_corrupted",
+        "_delay_bins",
+        "_delay_max_s",
         "_delay_s",
-        "_delays",
         "_delivered",
         "_draw",
         "_duplicate",
@@ -177,7 +179,9 @@ class LinkImpairment:
         self._heap: list[tuple[float, int, float, bytes]] = []
         """(due time, send order, scheduled delay, datagram)."""
         self._seq = 0
-        self._delays = array("d")
+        self._delay_bins: Counter[int] = Counter()
+        """Delivered delays in bins of ``DELAY_BIN_S``: bounded memory in a long run."""
+        self._delay_max_s = 0.0
         self._sent = 0
         self._delivered = 0
         self._lost_random = 0
@@ -267,12 +271,13 @@ class LinkImpairment:
         out: list[bytes] = []
         if not heap or heap[0][0] > limit:
             return out
-        delays = self._delays
+        bins = self._delay_bins
         pop = heapq.heappop
         while heap and heap[0][0] <= limit:
             _, _, delay_s, data = pop(heap)
             out.append(data)
-            delays.append(delay_s)
+            bins[round(delay_s / DELAY_BIN_S)] += 1
+            self._delay_max_s = max(self._delay_max_s, delay_s)
         self._delivered += len(out)
         return out
 
@@ -287,10 +292,12 @@ class LinkImpairment:
     def counters(self) -> dict[str, object]:
         """What happened so far; ``delay_s`` is over delivered datagrams (None when none)."""
         delay: dict[str, float | None] = {"p50": None, "p99": None, "max": None}
-        if self._delays:
-            values = np.frombuffer(self._delays, dtype=np.float64)
-            p50, p99 = np.percentile(values, [50, 99])
-            delay = {"p50": float(p50), "p99": float(p99), "max": float(values.max())}
+        if self._delay_bins:
+            edges = np.array(sorted(self._delay_bins), dtype=np.float64)
+            counts = np.array([self._delay_bins[int(b)] for b in edges], dtype=np.float64)
+            rank = np.cumsum(counts) / counts.sum()
+            p50, p99 = (float(edges[np.searchsorted(rank, q)]) * DELAY_BIN_S for q in (0.5, 0.99))
+            delay = {"p50": p50, "p99": p99, "max": self._delay_max_s}
         return {
             "sent": self._sent,
             "delivered": self._delivered,

@@ -117,6 +117,12 @@ def _ideal_counters(sent: int) -> dict[str, object]:
     }
 
 
+REBOOT_BACKWARDS_MS = 1000
+REBOOT_CONFIRMATIONS = 3
+"""The companion takes this many positions in a row stamped more than
+``REBOOT_BACKWARDS_MS`` before the latest for an autopilot restart (companion/core.py)."""
+
+
 class AnswerPredictor:
     """Which setpoint stamps a lockstep companion owes for the downlink datagrams it got."""
 
@@ -130,6 +136,7 @@ class AnswerPredictor:
         self._position_ms: int | None = None
         self._attitude_ms: int | None = None
         self._answered_ms: int | None = None
+        self._backwards = 0
 
     def delivered(self, data: bytes) -> int | None:
         """The stamp the companion answers after ``data``, if it answers (as
@@ -140,7 +147,11 @@ class AnswerPredictor:
                 continue
             msg_id = msg.get_msgId()
             if msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-                self._position_ms = _newest(self._position_ms, int(msg.time_boot_ms))
+                stamp_ms = int(msg.time_boot_ms)
+                if self._restarted(stamp_ms):
+                    self.reset()
+                    owed = None
+                self._position_ms = _newest(self._position_ms, stamp_ms)
             elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
                 self._attitude_ms = _newest(self._attitude_ms, int(msg.time_boot_ms))
             stamp = self._position_ms
@@ -149,6 +160,16 @@ class AnswerPredictor:
         if owed is not None:
             self._answered_ms = owed
         return owed
+
+    def _restarted(self, stamp_ms: int) -> bool:
+        """The companion's test for an autopilot restart (never the plant's, but a downlink
+        that delays by seconds makes it look like one)."""
+        latest = self._position_ms if self._attitude_ms is not None else None
+        if latest is None or stamp_ms >= latest - REBOOT_BACKWARDS_MS:
+            self._backwards = 0
+            return False
+        self._backwards += 1
+        return self._backwards >= REBOOT_CONFIRMATIONS
 
 
 def _newest(latest_ms: int | None, stamp_ms: int) -> int:

@@ -39,6 +39,10 @@ from sitl_plant.records import RunRecords
 
 MAX_DATAGRAM = 65535
 PROGRESS_PERIOD_S = 0.5
+MAX_RESTART_DELAY_S = 86400.0
+KEEPALIVE_S = 0.5
+"""While waiting for a restarted companion, the others get their telemetry again this
+often (a companion announces itself after 1 s without: see ``PlantCore.keepalive``)."""
 
 
 class PlantStartError(Exception):
@@ -129,9 +133,11 @@ class PlantRunner:
         """Resolved once the companions are heard: in docker compose a companion's
         name resolves only once its container runs."""
         self.gcs_to = _resolve(config.gcs) if config.gcs else None
-        self.counters = {"send_errors": 0, "receive_errors": 0}
+        self.counters = {"send_errors": 0, "receive_errors": 0, "datagrams_from_dead_companions": 0}
         self._given_up: set[int] = set()
         """Restarted companions not heard in time: no longer waited for."""
+        self._dead_peers: dict[int, tuple[str, int] | None] = {}
+        """Where each dead companion sent from: a restarted one sends from elsewhere."""
 
     def run(self) -> int:
         sockets = _Sockets(
@@ -262,6 +268,7 @@ class PlantRunner:
         if not waiting:
             return
         deadline = self.monotonic() + self.config.lockstep.startup_timeout_s
+        next_keepalive = self.monotonic() + KEEPALIVE_S
         while not self._stopping(signals):
             waiting = [i for i in self.core.rejoin_pending() if i not in self._given_up]
             if not waiting:
@@ -275,6 +282,9 @@ class PlantRunner:
                 )
                 self._given_up.update(waiting)
                 return
+            if self.monotonic() >= next_keepalive:
+                next_keepalive = self.monotonic() + KEEPALIVE_S
+                self.core.keepalive()
             pump(min(deadline - self.monotonic(), 0.1))
 
     # -- supervision --------------------------------------------------------------
@@ -303,12 +313,13 @@ class PlantRunner:
                 raise ValueError("expected 'died SYSID [RESTART_AFTER_S]'")
             index = by_sysid[int(words[1])]
             delay = float(words[2]) if len(words) == 3 else None
-            if delay is not None and not 0 <= delay < float("inf"):
-                raise ValueError("restart delay must be a finite number >= 0")
+            if delay is not None and not 0 <= delay <= MAX_RESTART_DELAY_S:
+                raise ValueError(f"restart delay must be within 0..{MAX_RESTART_DELAY_S:g} s")
         except (ValueError, KeyError) as exc:
             print(f"plant: control line {' '.join(words)!r} ignored: {exc}", file=sys.stderr)
             return
         self.core.companion_died(index, delay)
+        self._dead_peers[index] = self.peers[index]
         self._given_up.discard(index)
         if self.progress is not None:
             t = self.core.time_s
@@ -317,6 +328,8 @@ class PlantRunner:
     def _announce_events(self) -> None:
         for event in self.core.take_process_events():
             self._given_up.discard(event.index)
+            if event.kind == "companion_kill":
+                self._dead_peers[event.index] = self.peers[event.index]
             if self.progress is not None:
                 sysid = self.config.vehicles[event.index].sysid
                 t = event.step * self.config.dt_s
@@ -335,6 +348,9 @@ class PlantRunner:
                 self.counters["receive_errors"] += 1
                 return
             if kind == "link":
+                if addr == self._dead_peers.get(index):
+                    self.counters["datagrams_from_dead_companions"] += 1
+                    continue  # still talking until its SIGKILL lands: never the new one
                 if core.receive_link(index, data):
                     self.peers[index] = addr
             else:

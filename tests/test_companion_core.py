@@ -297,12 +297,12 @@ def test_a_restarted_autopilot_starts_a_new_flight() -> None:
     for k in range(300):
         ap.frame(k * DT)
         ap.telemetry(k * DT)
-    for k in range(3):  # time since boot begins again
+    for k in range(5):  # time since boot begins again: known from the third position on
         ap.frame(k * DT)
         ap.telemetry(k * DT)
     assert ap.core.counters["autopilot_restarts"] == 1
-    stamps = [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")][-3:]
-    assert stamps == [0, 10, 20]
+    stamps = [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")][-4:]
+    assert stamps == [2990, 20, 30, 40]
     assert ap.core.estimator.counters.out_of_sequence == 0
 
 

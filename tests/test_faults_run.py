@@ -56,6 +56,17 @@ def by_sysid(metrics: dict[str, Any]) -> dict[int, dict[str, Any]]:
     return {v["sysid"]: v for v in metrics["vehicles"]}
 
 
+def in_memory_truth(run_dir: Path) -> bytes:
+    """The truth trace of the run directory's scenario flown in one process, no sockets."""
+    formation = InMemoryFormation.from_scenario(load_scenario(run_dir / "scenario.yaml"))
+    rows = []
+    for _ in range(formation.plant.config.steps):
+        formation.step()
+        rows.extend(formation.plant.truth_rows)
+        formation.plant.truth_rows.clear()
+    return (",".join(TRUTH_COLUMNS) + "\n" + "".join(map(format_truth_row, rows))).encode()
+
+
 def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path: Path) -> None:
     data = config("impaired-links")
     gcs = ("--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}")  # so the gcs links carry traffic
@@ -63,7 +74,9 @@ def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path
     b, code_b, out_b = run(tmp_path, data, "b", *gcs, "--duration", "8")
     assert (code_a, code_b) == (0, 0), out_a + out_b
     rerun = (b / "truth.csv").read_bytes()  # lockstep: a shorter rerun is a prefix
-    assert len(rerun) > 300_000 and (a / "truth.csv").read_bytes().startswith(rerun)
+    truth = (a / "truth.csv").read_bytes()
+    assert len(rerun) > 300_000 and truth.startswith(rerun)
+    assert truth == in_memory_truth(a)  # the whole run, as the cores alone fly it
     m = json_of(a / "metrics.json")
     assert m["settle_threshold_m"] == 1.0
     assert m["late_or_missed_steps"] == 0  # a lost or late answer never stalls a step
@@ -91,14 +104,8 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     truth = (a / "truth.csv").read_bytes()
     assert truth.startswith((b / "truth.csv").read_bytes())
     # One process, no sockets, the same cores: kill and restart land on the same step.
-    formation = InMemoryFormation.from_scenario(load_scenario(a / "scenario.yaml"))
-    rows = []
-    for _ in range(formation.plant.config.steps):
-        formation.step()
-        rows.extend(formation.plant.truth_rows)
-        formation.plant.truth_rows.clear()
-    in_memory = ",".join(TRUTH_COLUMNS) + "\n" + "".join(map(format_truth_row, rows))
-    assert truth == in_memory.encode()
+    assert truth == in_memory_truth(a)
+    assert json_of(a / "metrics.json")["late_or_missed_steps"] == 0
 
     counters = json_of(a / "counters.json")["vehicles"]
     dt = 0.01
@@ -133,6 +140,22 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     stats3 = json_of(a / "companion-3.json")  # the restarted process wrote it
     assert stats3["setpoints_sent"] < 1300  # from 18 s on
     assert json_of(a / "companion-4.json")["reengagements"] == 1
+
+
+def test_a_restart_over_lossy_uplinks_stays_exact(tmp_path: Path) -> None:
+    """While the plant waits for a restarted companion (a new process takes a second or
+    two), the others must not send what no step paces into their lossy uplinks."""
+    events = [
+        {"t_s": 2.0, "uav": 3, "kind": "companion_kill"},
+        {"t_s": 2.5, "uav": 3, "kind": "companion_restart"},
+    ]
+    data = scenario_dict("case1", duration_s=5.0, links={"uplink": {"loss": 0.2}}, events=events)
+    out, code, output = run(tmp_path, data, "lossy")
+    assert code == 0, output
+    assert (out / "truth.csv").read_bytes() == in_memory_truth(out)
+    counters = json_of(out / "counters.json")
+    assert counters["plant"]["lockstep_keepalives"] >= 3  # the wait lasted over a second
+    assert counters["plant"]["companions_rejoined"] == 1
 
 
 def _process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:

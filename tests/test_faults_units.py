@@ -18,11 +18,13 @@ from formation.fault_metrics import recovery_s, time_in_failsafe_s, time_in_stat
 from formation.inmemory import InMemoryFormation
 from formation.metrics import ErrorSeries
 from formation.run_records import StatusSeries
-from formation.scenario import Scenario, load_scenario
+from formation.scenario import Scenario, load_scenario, plant_config
+from formation.supervision import Supervisor
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.modes import MainMode, base_mode, custom_mode
 from sitl_plant.core import Channel
-from tests.support.scenarios import scenario_dict
+from sitl_plant.runner import PlantRunner
+from tests.support.scenarios import CONFIGS, scenario_dict
 
 IMPAIRED = {"loss": 0.2, "delay_s": 0.03, "jitter_s": 0.02, "duplicate": 0.05, "corrupt": 0.05}
 
@@ -88,10 +90,22 @@ def test_an_event_past_the_end_is_valid_and_does_not_happen() -> None:
     assert formation.plant.dead == set() and 2 in formation.companions
 
 
-def test_the_lockstep_barrier_owes_exactly_what_companions_answer_over_impaired_links() -> None:
+@pytest.mark.parametrize(
+    ("downlink", "fewest"),
+    [
+        (IMPAIRED, 150),  # ~80 % of 300 telemetry steps answered
+        # stamps up to 1.2 s late: most come out of order (dropped); some look like an
+        # autopilot restart, which the companion takes only when three in a row say so
+        ({"delay_s": 0.6, "jitter_s": 0.6}, 20),
+    ],
+    ids=["impaired", "seconds-late"],
+)
+def test_the_lockstep_barrier_owes_exactly_what_companions_answer_over_impaired_links(
+    downlink: dict[str, Any], fewest: int
+) -> None:
     """Before each step, every answer the plant waits for has come: a prediction that
     expected one more would stall a networked run at every such step."""
-    links = {"camera": IMPAIRED, "uplink": IMPAIRED, "downlink": IMPAIRED}
+    links = {"camera": IMPAIRED, "uplink": IMPAIRED, "downlink": downlink}
     formation = InMemoryFormation.from_scenario(scenario(links=links, duration_s=3.0))
     plant = formation.plant
     owed = sum(len(o) for o in plant.owed)
@@ -110,11 +124,30 @@ def test_the_lockstep_barrier_owes_exactly_what_companions_answer_over_impaired_
     # ... and nothing it did not wait for (that answer would race the next step)
     sent = [c.setpoints_sent for c in formation.companions.values()]
     assert sum(sent) == owed - sum(len(o) for o in plant.owed)
-    counters = plant.counters_dict()["links"]
-    assert counters["2"]["downlink"]["corrupted"] > 0
-    assert counters["2"]["downlink"]["lost_random"] > 0
-    sent = [c.setpoints_sent for c in formation.companions.values()]
-    assert all(150 < n < 300 for n in sent), sent  # ~80 % of 300 telemetry steps answered
+    assert all(fewest < n < 300 for n in sent), sent
+
+
+def test_keepalive_gives_the_last_telemetry_again_and_asks_for_no_answer() -> None:
+    formation = InMemoryFormation.from_scenario(scenario(duration_s=1.0))
+    for _ in range(10):
+        formation.step()
+    plant = formation.plant
+    for datagram in plant.take_outgoing():  # this step's datagrams, answered
+        companion = formation.companions[datagram.index]
+        if datagram.channel is Channel.LINK:
+            companion.receive_link(datagram.data, 0.0)
+            for data in companion.take_outgoing():
+                plant.receive_link(datagram.index, data)
+    assert plant.lockstep_pending() == []
+    plant.keepalive()  # the plant waits on, for whatever reason
+    again = plant.take_outgoing()
+    assert sorted(d.index for d in again) == [0, 1, 2, 3]
+    for datagram in again:
+        companion = formation.companions[datagram.index]
+        companion.receive_link(datagram.data, 5.0)
+        assert companion.take_outgoing() == []  # no setpoint: the stamp was answered
+        assert not companion._telemetry_stale(5.5)  # it heard its autopilot at 5.0
+    assert plant.counters["lockstep_keepalives"] == 4
 
 
 def test_a_killed_companion_is_not_waited_for_and_its_traffic_is_dropped() -> None:
@@ -138,6 +171,64 @@ def test_a_killed_companion_is_not_waited_for_and_its_traffic_is_dropped() -> No
         formation.step()
     assert 2 in formation.companions and formation.companions[2] is not kept
     assert plant.dead == set() and plant.counters["companions_rejoined"] == 1
+
+
+def test_a_vehicles_links_that_are_no_mapping_are_refused_at_their_key() -> None:
+    data = scenario_dict("case1", links={"camera": {"loss": 0.2}})
+    data["vehicles"][1]["links"] = [1, 2]
+    with pytest.raises(ConfigError, match=r"vehicles\[1\]\.links: "):
+        validated(data)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.yaml")))
+def test_every_scenario_in_configs_is_valid(name: str) -> None:
+    s = load_scenario(CONFIGS / f"{name}.yaml")
+    assert s.name == name
+
+
+def test_a_death_after_a_scripted_kill_and_restart_is_not_taken_as_expected() -> None:
+    class FakeChild:
+        def __init__(self, name: str) -> None:
+            self.name, self.code, self.lines = name, None, []
+
+        def poll(self) -> int | None:
+            return self.code
+
+        def kill(self) -> None:
+            self.code = -9
+
+        def send(self, line: str) -> None:
+            self.lines.append(line)
+
+    plant = FakeChild("plant")
+    s = scenario(supervision={"restart": "on_failure", "max_restarts": 1})
+    supervisor = Supervisor(s, lambda sysid, _: FakeChild(f"companion-{sysid}"), plant)  # type: ignore[arg-type, return-value]
+    supervisor.on_event("companion_kill", 3, 15.0)
+    supervisor.on_event("companion_restart", 3, 18.0)  # before check() saw the kill
+    supervisor.check()
+    assert supervisor.deaths == [] and plant.lines == []
+    supervisor.live[3].code = 1  # the new one dies on its own
+    supervisor.check()
+    assert [d.sysid for d in supervisor.deaths] == [3]
+    assert plant.lines == ["died 3 1.0"]
+    supervisor.on_event("companion_restart", 3, 19.0)
+    supervisor.live[3].code = 1  # and again: no more restarts than max_restarts
+    supervisor.check()
+    assert plant.lines == ["died 3 1.0", "died 3"]
+    assert "companion-3 died (exit status 1)" in supervisor.failure()
+
+
+def test_a_control_line_with_an_absurd_delay_is_refused_not_fatal(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    runner = PlantRunner(plant_config(scenario()), Path("unused"), lockstep=True)
+    runner._control(["died", "2", "1e308"])
+    runner._control(["died", "9"])
+    runner._control(["explode"])
+    assert runner.core.dead == set()
+    assert capsys.readouterr().err.count("ignored") == 3
+    runner._control(["died", "2", "0.5"])
+    assert runner.core.dead == {1}
 
 
 def test_a_blind_camera_detects_nothing_and_the_others_see_as_before() -> None:

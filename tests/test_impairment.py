@@ -24,7 +24,7 @@ from formation.config_loading import ConfigError, validate
 from mavlink_dialect.codec import DecodeErrorKind, MavCodec
 from mavlink_dialect.framing import HEADER_LEN
 from mavlink_dialect.generated import formation as mavlink
-from sitl_plant.impairment import ImpairmentConfig, LinkImpairment
+from sitl_plant.impairment import DELAY_BIN_S, ImpairmentConfig, LinkImpairment
 
 ID = struct.Struct(">I")
 LOSS_KEYS = ("lost_random", "lost_burst", "lost_queue", "lost_outage")
@@ -185,8 +185,9 @@ def test_delay_is_uniform_on_delay_plus_minus_jitter() -> None:
     summary = link.counters()["delay_s"]
     assert isinstance(summary, dict)
     assert summary["max"] == pytest.approx(delays.max())
-    assert summary["p50"] == pytest.approx(np.percentile(delays, 50))
-    assert summary["p99"] == pytest.approx(np.percentile(delays, 99))
+    # percentiles to the bin (DELAY_BIN_S), the maximum exact
+    assert summary["p50"] == pytest.approx(np.percentile(delays, 50), abs=DELAY_BIN_S)
+    assert summary["p99"] == pytest.approx(np.percentile(delays, 99), abs=DELAY_BIN_S)
 
 
 def test_delay_without_jitter_is_exact_and_ties_keep_send_order() -> None:
