@@ -32,12 +32,16 @@ class Death:
     t_s: float | None = None
     """Simulation time at which the plant learnt of it."""
     restarted_t_s: float | None = None
+    said: str = ""
+    """The last line of its log (why a companion that exits by itself did)."""
 
     def describe(self) -> str:
         code = self.returncode
         how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
         when = f" at t = {self.t_s:.2f} s" if self.t_s is not None else ""
         text = f"{self.name} died ({how}){when}"
+        if self.said:
+            text += f" ({self.said})"
         if self.restarted_t_s is not None:
             text += f", restarted at t = {self.restarted_t_s:.2f} s"
         return text
@@ -95,7 +99,7 @@ class Supervisor:
             self._retire(sysid)
             if id(child) in self._killed:
                 continue
-            self.deaths.append(Death(sysid, child.name, code))
+            self.deaths.append(Death(sysid, child.name, code, said=_last_line(child)))
             restarts = self.restarts.get(sysid, 0)
             restart = (
                 self.supervision.restart == "on_failure"
@@ -122,3 +126,11 @@ class Supervisor:
     def notes(self) -> list[str]:
         """Deaths that a restart made good."""
         return [d.describe() for d in self.deaths if d.restarted_t_s is not None]
+
+
+def _last_line(child: Child) -> str:
+    try:
+        lines = child.log_tail(1).splitlines()
+    except (OSError, AttributeError):
+        return ""
+    return lines[-1].strip() if lines and not lines[-1].startswith("---") else ""

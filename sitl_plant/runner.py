@@ -248,7 +248,9 @@ class PlantRunner:
         expected = [i for i, v in enumerate(self.config.vehicles) if v.expects_companion]
         deadline = self.monotonic() + self.config.lockstep.startup_timeout_s
         while not self._stopping(signals):
-            missing = [i for i in expected if not self.core.peer_heard[i]]
+            missing = [
+                i for i in expected if not self.core.peer_heard[i] and i not in self.core.dead
+            ]  # a companion that died while starting is not waited for
             if not missing:
                 return
             remaining = deadline - self.monotonic()
