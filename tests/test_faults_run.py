@@ -6,7 +6,6 @@ import json
 import os
 import re
 import signal
-import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -22,24 +21,12 @@ from formation.scenario import load_scenario, load_scenario_mapping
 from mavlink_dialect.generated import formation as mavlink
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
+from tests.support.formation_run import run_to_end
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import CONFIGS, scenario_dict, write_scenario
 
 pytestmark = pytest.mark.processes
-
-
-def run(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, int, str]:
-    path = write_scenario(tmp, data, f"{name}.yaml")
-    out = tmp / name
-    result = subprocess.run(
-        [*FORMATION, "run", str(path), "--out", str(out), *extra],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    return out, result.returncode, result.stdout + result.stderr
 
 
 def config(name: str) -> dict[str, Any]:
@@ -70,8 +57,8 @@ def in_memory_truth(run_dir: Path) -> bytes:
 def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path: Path) -> None:
     data = config("impaired-links")
     gcs = ("--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}")  # so the gcs links carry traffic
-    a, code_a, out_a = run(tmp_path, data, "a", *gcs)
-    b, code_b, out_b = run(tmp_path, data, "b", *gcs, "--duration", "8")
+    a, code_a, out_a = run_to_end(tmp_path, data, "a", *gcs)
+    b, code_b, out_b = run_to_end(tmp_path, data, "b", *gcs, "--duration", "8")
     assert (code_a, code_b) == (0, 0), out_a + out_b
     rerun = (b / "truth.csv").read_bytes()  # lockstep: a shorter rerun is a prefix
     truth = (a / "truth.csv").read_bytes()
@@ -98,8 +85,8 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     tmp_path: Path,
 ) -> None:
     data = config("events")
-    a, code_a, out_a = run(tmp_path, data, "a")
-    b, code_b, out_b = run(tmp_path, data, "b", "--duration", "20")  # past every event
+    a, code_a, out_a = run_to_end(tmp_path, data, "a")
+    b, code_b, out_b = run_to_end(tmp_path, data, "b", "--duration", "20")  # past every event
     assert (code_a, code_b) == (0, 0), out_a + out_b
     truth = (a / "truth.csv").read_bytes()
     assert truth.startswith((b / "truth.csv").read_bytes())
@@ -150,7 +137,7 @@ def test_a_restart_over_lossy_uplinks_stays_exact(tmp_path: Path) -> None:
         {"t_s": 2.5, "uav": 3, "kind": "companion_restart"},
     ]
     data = scenario_dict("case1", duration_s=5.0, links={"uplink": {"loss": 0.2}}, events=events)
-    out, code, output = run(tmp_path, data, "lossy")
+    out, code, output = run_to_end(tmp_path, data, "lossy")
     assert code == 0, output
     assert (out / "truth.csv").read_bytes() == in_memory_truth(out)
     counters = json_of(out / "counters.json")

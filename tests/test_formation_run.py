@@ -15,6 +15,7 @@ import yaml
 from formation.run_records import read_counters, read_statuses, read_truth
 from formation.scenario import load_scenario
 from sitl_plant.records import COUNTERS_FILE, TLOG_FILE, TRUTH_FILE
+from tests.support.formation_run import run_to_end
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
 from tests.test_honest_figures import assert_inputs_as_commanded, assert_paper_figures
@@ -23,17 +24,9 @@ pytestmark = pytest.mark.processes
 
 
 def formation_run(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, str]:
-    path = write_scenario(tmp, data, f"{name}.yaml")
-    out = tmp / name
-    result = subprocess.run(
-        [*FORMATION, "run", str(path), "--out", str(out), *extra],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert result.returncode == 0, result.stdout + result.stderr
-    return out, result.stdout
+    out, code, output = run_to_end(tmp, data, name, *extra)
+    assert code == 0, output
+    return out, output
 
 
 def metrics_of(run: Path) -> dict[str, Any]:

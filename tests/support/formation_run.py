@@ -1,9 +1,11 @@
-"""A real-time ``formation run`` for ground-station tests, always stopped."""
+"""``formation run`` for tests: to its end (``run_to_end``), or a real-time one for
+ground-station tests, always stopped (``live_formation``)."""
 
 from __future__ import annotations
 
 import contextlib
 import signal
+import subprocess
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,3 +42,18 @@ def live_formation(
         yield LiveRun(process, run_dir, path, gcs_port, ports_of(path)[0])
         process.signal(signal.SIGINT)
         process.wait(60)
+
+
+def run_to_end(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, int, str]:
+    """``formation run`` of ``data`` (with its own free ports) into ``tmp/name``: the run
+    directory, the exit status and what it printed."""
+    path = write_scenario(tmp, data, f"{name}.yaml")
+    out = tmp / name
+    result = subprocess.run(
+        [*FORMATION, "run", str(path), "--out", str(out), *extra],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    return out, result.returncode, result.stdout + result.stderr
