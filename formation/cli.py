@@ -149,6 +149,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         out=Path(args.out) if args.out else None,
         overrides=_overrides(args),
         gcs=parse_udpout(args.gcs) if args.gcs else None,
+        plots=not args.no_plots,
     )
     print(outcome.message, file=sys.stderr if not outcome.completed else sys.stdout)
     if outcome.completed:
@@ -287,6 +288,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", metavar="SCENARIO")
     _add_clock(run)
     run.add_argument("--out", metavar="DIR", help="run directory (default runs/NAME-UTCTIME)")
+    run.add_argument(
+        "--no-plots",
+        action="store_true",
+        help="metrics.json and the summary only (formation report DIR draws them later)",
+    )
     run.add_argument(
         "--gcs",
         metavar="udpout:HOST:PORT",

@@ -57,8 +57,8 @@ def in_memory_truth(run_dir: Path) -> bytes:
 def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path: Path) -> None:
     data = config("impaired-links")
     gcs = ("--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}")  # so the gcs links carry traffic
-    a, code_a, out_a = run_to_end(tmp_path, data, "a", *gcs)
-    b, code_b, out_b = run_to_end(tmp_path, data, "b", *gcs, "--duration", "8")
+    a, code_a, out_a = run_to_end(tmp_path, data, "a", *gcs, "--no-plots")
+    b, code_b, out_b = run_to_end(tmp_path, data, "b", *gcs, "--duration", "8", "--no-plots")
     assert (code_a, code_b) == (0, 0), out_a + out_b
     rerun = (b / "truth.csv").read_bytes()  # lockstep: a shorter rerun is a prefix
     truth = (a / "truth.csv").read_bytes()
@@ -85,8 +85,8 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     tmp_path: Path,
 ) -> None:
     data = config("events")
-    a, code_a, out_a = run_to_end(tmp_path, data, "a")
-    b, code_b, out_b = run_to_end(tmp_path, data, "b", "--duration", "20")  # past every event
+    a, code_a, out_a = run_to_end(tmp_path, data, "a", "--no-plots")
+    b, code_b, out_b = run_to_end(tmp_path, data, "b", "--duration", "20", "--no-plots")
     assert (code_a, code_b) == (0, 0), out_a + out_b
     truth = (a / "truth.csv").read_bytes()
     assert truth.startswith((b / "truth.csv").read_bytes())
@@ -137,7 +137,7 @@ def test_a_restart_over_lossy_uplinks_stays_exact(tmp_path: Path) -> None:
         {"t_s": 2.5, "uav": 3, "kind": "companion_restart"},
     ]
     data = scenario_dict("case1", duration_s=5.0, links={"uplink": {"loss": 0.2}}, events=events)
-    out, code, output = run_to_end(tmp_path, data, "lossy")
+    out, code, output = run_to_end(tmp_path, data, "lossy", "--no-plots")
     assert code == 0, output
     assert (out / "truth.csv").read_bytes() == in_memory_truth(out)
     counters = json_of(out / "counters.json")
@@ -172,7 +172,7 @@ def _companion_pid(scenario: Path, sysid: int) -> int | None:
 def _kill_companion_2(tmp: Path, data: dict[str, Any], name: str) -> tuple[Path, int, str]:
     path = write_scenario(tmp, data, f"{name}.yaml")
     out = tmp / name
-    args = [*FORMATION, "run", str(path), "--realtime", "--out", str(out)]
+    args = [*FORMATION, "run", str(path), "--realtime", "--out", str(out), "--no-plots"]
     args += ["--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}"]
     with started(args, tmp, name) as process:
         resolved = out / "scenario.yaml"
@@ -214,7 +214,8 @@ def test_a_killed_companion_is_restarted_on_failure_and_rejoins(tmp_path: Path) 
 def test_a_plant_crash_still_ends_the_run_with_its_records(tmp_path: Path) -> None:
     path = write_scenario(tmp_path, scenario_dict("case1", duration_s=60.0), "crash.yaml")
     out = tmp_path / "crash"
-    with started([*FORMATION, "run", str(path), "--out", str(out)], tmp_path, "crash") as p:
+    args = [*FORMATION, "run", str(path), "--out", str(out), "--no-plots"]
+    with started(args, tmp_path, "crash") as p:
         tlog = out / "telemetry.tlog"
         wait_until(lambda: tlog.exists() and tlog.stat().st_size > 100_000, 60, "flying")
         plant = wait_until(lambda: _process_pid(b"plant", out / "scenario.yaml"), 10, "plant")

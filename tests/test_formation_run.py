@@ -69,9 +69,10 @@ def test_two_lockstep_runs_of_one_seed_are_identical_and_another_seed_is_not(
     tmp_path: Path,
 ) -> None:
     data = scenario_dict("case1", duration_s=4.0)
-    a, _ = formation_run(tmp_path, data, "a")
-    b, _ = formation_run(tmp_path, data, "b")
-    c, _ = formation_run(tmp_path, data, "c", "--seed", "7")
+    a, _ = formation_run(tmp_path, data, "a", "--no-plots")
+    b, _ = formation_run(tmp_path, data, "b", "--no-plots")
+    c, out_c = formation_run(tmp_path, data, "c", "--seed", "7", "--no-plots")
+    assert "plots:" not in out_c and not list(c.glob("*.png"))
     truth = [(r / "truth.csv").read_bytes() for r in (a, b, c)]
     for run in (a, b):
         for sysid in (1, 2, 3, 4):

@@ -46,7 +46,8 @@ def live_formation(
 
 def run_to_end(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, int, str]:
     """``formation run`` of ``data`` (with its own free ports) into ``tmp/name``: the run
-    directory, the exit status and what it printed."""
+    directory, the exit status and what it printed (pass ``--no-plots`` in ``extra``
+    where no test looks at them: they cost ~2.5 s a run)."""
     path = write_scenario(tmp, data, f"{name}.yaml")
     out = tmp / name
     result = subprocess.run(
