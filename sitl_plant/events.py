@@ -62,9 +62,6 @@ EventConfig = Annotated[
     CameraBlackout | LinkOutage | CompanionKill | CompanionRestart, Field(discriminator="kind")
 ]
 
-PROCESS_EVENTS = ("companion_kill", "companion_restart")
-"""Kinds the runner of ``formation run`` acts on (the plant only announces them)."""
-
 
 def event_end_s(event: EventConfig) -> float:
     """When an event is over: its interval's end, or its instant."""

@@ -85,22 +85,12 @@ class LinkLayer:
 
     def counters(self, sysids: list[int]) -> dict[str, object]:
         """``counters.json``'s ``links``: per vehicle (by system id) and channel."""
-        out: dict[str, dict[str, object]] = {str(s): {} for s in sysids}
-        for (link, index), sent in sorted(self.ideal_sent.items()):
-            entry = _ideal_counters(sent)
-            if link == GCS_INBOUND:
-                out[GCS_INBOUND] = entry
-            else:
-                out[str(sysids[index])][link] = entry
-        for (link, index), pipe in sorted(self.pipes.items()):
-            if link == GCS_INBOUND:
-                out[GCS_INBOUND] = pipe.counters()
-            else:
-                out[str(sysids[index])][link] = pipe.counters()
-        return {
-            key: dict(sorted(value.items())) if key != GCS_INBOUND else value
-            for key, value in out.items()
-        }
+        channels = {key: _ideal_counters(sent) for key, sent in self.ideal_sent.items()}
+        channels.update((key, pipe.counters()) for key, pipe in self.pipes.items())
+        out: dict[str, object] = {GCS_INBOUND: channels.pop((GCS_INBOUND, 0))}
+        for index, sysid in enumerate(sysids):
+            out[str(sysid)] = {link: channels[(link, index)] for link in sorted(VEHICLE_LINKS)}
+        return out
 
 
 def _ideal_counters(sent: int) -> dict[str, object]:
