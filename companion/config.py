@@ -17,6 +17,8 @@ from pydantic import Field, model_validator
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import (
     Address,
+    AutopilotKind,
+    HomeConfig,
     Model,
     NonNegativeVec3,
     PositiveVec3,
@@ -124,6 +126,34 @@ class EngagementConfig(Model):
     """A mode or arming request not acknowledged is repeated this often (vehicle time)."""
 
 
+class ArduPilotOutput(Model):
+    """What the ``ardupilot`` profile sends (``companion/outputs/ardupilot.py``)."""
+
+    roll_limit_deg: float = Field(default=45.0, gt=0, lt=90)
+    """The bank angle asked for is clamped to this (at most the autopilot's ROLL_LIMIT_DEG)."""
+    speed_horizon_s: float = Field(default=1.0, gt=0)
+    """Speed target = v + a_x * this (the autopilot's speed time constant: a first-order
+    speed loop then gives the acceleration asked for)."""
+    altitude_lead_s: float = Field(default=1.0, ge=0)
+    """Height target = the slot's height + its climb rate * this (a first-order height
+    loop of this time constant then tracks a climbing slot without lag)."""
+    speed_deadband_m_s: float = Field(default=0.05, ge=0)
+    """A new speed target is sent only when it differs from the last one by more."""
+    altitude_deadband_m: float = Field(default=0.05, ge=0)
+    """A new height target is sent only when it differs from the last one by more."""
+    command_period_s: float = Field(default=0.1, ge=0.1)
+    """GUIDED_CHANGE_SPEED / _ALTITUDE at most this often each (<= 10 Hz, as ArduPilot's
+    navigation loop runs)."""
+
+
+class Px4Output(Model):
+    """What the ``px4`` profile sends (``companion/outputs/px4.py``)."""
+
+    horizon_s: float = Field(default=0.0, ge=0, le=5.0)
+    """The setpoint is the own path predicted this far ahead under the commanded
+    acceleration (0: the present state, with the acceleration as curvature)."""
+
+
 class CompanionNetwork(Model):
     autopilot: Address = Field(
         default_factory=lambda: Address(host=ports.DEFAULT_HOST, port=ports.LINK_BASE_PORT)
@@ -133,6 +163,11 @@ class CompanionNetwork(Model):
         default_factory=lambda: Address(host=ports.DEFAULT_HOST, port=ports.CAMERA_BASE_PORT)
     )
     """Where the companion receives camera packets."""
+    link: str | None = None
+    """The autopilot's MAVLink link as a URL -- ``udpout:HOST:PORT`` (the default, to
+    ``autopilot``), ``udp:HOST:PORT`` (listen there, answer the sender) or
+    ``tcp:HOST:PORT`` (as ArduPilot SITL serves on 5760 + 10 * instance); overrides
+    ``autopilot``."""
 
 
 class CompanionConfig(Model):
@@ -158,6 +193,17 @@ class CompanionConfig(Model):
     controller: ControllerConfig = Field(default_factory=ControllerConfig)
     estimator: EstimatorConfig = Field(default_factory=EstimatorConfig)
     network: CompanionNetwork = Field(default_factory=CompanionNetwork)
+    autopilot: AutopilotKind = "generic"
+    """Which autopilot it flies: the wire format of its outputs and how it engages
+    (``docs/autopilots.md``)."""
+    ardupilot: ArduPilotOutput = Field(default_factory=ArduPilotOutput)
+    px4: Px4Output = Field(default_factory=Px4Output)
+    own_state_source: Literal["local", "global"] = "local"
+    """``local``: its own state from LOCAL_POSITION_NED; ``global``: from
+    GLOBAL_POSITION_INT around ``home`` (separate SITL instances have separate local
+    origins; the formation's frame is the one around ``home``)."""
+    home: HomeConfig = Field(default_factory=HomeConfig)
+    """Origin of the formation's NED frame (``own_state_source: global``)."""
 
     @model_validator(mode="after")
     def _role(self) -> CompanionConfig:

@@ -18,24 +18,35 @@ from typing import Any, Literal
 from pydantic import Field, ValidationError, model_validator
 
 from companion.config import (
+    ArduPilotOutput,
     CompanionConfig,
     CompanionNetwork,
     ControllerConfig,
     EngagementConfig,
     EstimatorConfig,
     PathConfig,
+    Px4Output,
     VehicleLimits,
 )
 from formation.config_loading import ConfigError, load_mapping, validate
 from mavlink_dialect import ports
-from mavlink_dialect.config_base import Address, Model, Port, SystemId, Vec3
-from sitl_plant.config import (
-    CameraConfig,
+from mavlink_dialect.config_base import (
+    Address,
+    AutopilotKind,
     HomeConfig,
+    Model,
+    Port,
+    SystemId,
+    Vec3,
+)
+from sitl_plant.config import (
+    ArduPlaneEmulation,
+    CameraConfig,
     InitialState,
     LinksConfig,
     LockstepConfig,
     PlantConfig,
+    Px4Emulation,
     StartConfig,
     TelemetryConfig,
     VehicleConfig,
@@ -47,6 +58,24 @@ class VehicleDefaults(Model):
     limits: VehicleLimits = Field(default_factory=VehicleLimits)
     setpoint_timeout_s: float = Field(default=1.0, gt=0)
     """Offboard setpoint-loss timeout in simulation time (PX4's COM_OF_LOSS_T)."""
+    autopilot: AutopilotKind = "generic"
+    """Which autopilot the plant emulates (``vehicles[i].autopilot`` overrides)."""
+    ardupilot: ArduPlaneEmulation = Field(default_factory=ArduPlaneEmulation)
+    """The emulated ArduPlane's inner loop and parameters."""
+    px4: Px4Emulation = Field(default_factory=Px4Emulation)
+    """The emulated PX4's inner loop and parameters."""
+
+
+class CompanionSettings(Model):
+    """What every companion of the scenario speaks to its autopilot."""
+
+    autopilot: AutopilotKind | None = None
+    """The output profile; None: the one of each UAV's own autopilot (a mismatch is
+    allowed, e.g. to see an ArduPlane ignore generic setpoints)."""
+    ardupilot: ArduPilotOutput = Field(default_factory=ArduPilotOutput)
+    px4: Px4Output = Field(default_factory=Px4Output)
+    own_state_source: Literal["local", "global"] = "local"
+    """``global``: each companion takes its state from GLOBAL_POSITION_INT around ``home``."""
 
 
 class VehicleEntry(Model):
@@ -71,6 +100,11 @@ class VehicleEntry(Model):
     links: LinksConfig = Field(default_factory=LinksConfig)
     """This UAV's channels: the scenario's ``links``, overridden key by key (merged
     before validation, see ``Scenario``)."""
+    autopilot: AutopilotKind | None = None
+    """Overrides ``vehicle_defaults.autopilot``."""
+    tcp_port: Port | None = None
+    """Serve this UAV's link on TCP here too (overrides ``network.tcp_base_port +
+    network.tcp_port_step * index``, and serves it whatever ``network.serve_tcp``)."""
 
 
 class NetworkConfig(Model):
@@ -81,6 +115,12 @@ class NetworkConfig(Model):
     each UAV's system id (``companion-{sysid}`` names docker compose services)."""
     link_base_port: Port = ports.LINK_BASE_PORT
     camera_base_port: Port = ports.CAMERA_BASE_PORT
+    serve_tcp: Literal["ardupilot", "all", "none"] = "ardupilot"
+    """Which vehicles also serve their link on TCP (as ArduPilot SITL's SERIAL0 does):
+    the ``ardupilot`` ones, every one, or none (a vehicle's ``tcp_port`` serves it)."""
+    tcp_base_port: Port = ports.TCP_BASE_PORT
+    tcp_port_step: int = Field(default=ports.TCP_PORT_STEP, ge=1, le=1000)
+    """TCP port of vehicle ``index``: ``tcp_base_port + tcp_port_step * index``."""
 
 
 class MetricsConfig(Model):
@@ -128,6 +168,7 @@ class Scenario(Model):
     """Scripted camera blackouts, link outages, companion kills and restarts."""
     supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
     engagement: EngagementConfig = Field(default_factory=EngagementConfig)
+    companion: CompanionSettings = Field(default_factory=CompanionSettings)
 
     @model_validator(mode="before")
     @classmethod
@@ -192,12 +233,29 @@ class Scenario(Model):
     def camera_port(self, index: int) -> int:
         return self.vehicles[index].camera_port or self.network.camera_base_port + index
 
+    def autopilot(self, index: int) -> AutopilotKind:
+        return self.vehicles[index].autopilot or self.vehicle_defaults.autopilot
+
+    def tcp_port(self, index: int) -> int | None:
+        """The TCP port vehicle ``index`` serves its link on, None if it serves none."""
+        v = self.vehicles[index]
+        if v.tcp_port is not None:
+            return v.tcp_port
+        serve = self.network.serve_tcp
+        if serve == "all" or (serve == "ardupilot" and self.autopilot(index) == "ardupilot"):
+            return self.network.tcp_base_port + self.network.tcp_port_step * index
+        return None
+
     def _check_ports(self) -> None:
-        """Every link and camera port differs from every other, whatever their hosts:
+        """Every link, camera and TCP port differs from every other, whatever their hosts:
         0.0.0.0 and 127.0.0.1 are one machine, and a bind would fail."""
         used: dict[int, str] = {}
         for i in range(len(self.vehicles)):
-            for name, port in (("link", self.link_port(i)), ("camera", self.camera_port(i))):
+            named = [("link", self.link_port(i)), ("camera", self.camera_port(i))]
+            tcp = self.tcp_port(i)
+            if tcp is not None:
+                named.append(("tcp", tcp))
+            for name, port in named:
                 if port > 65535:
                     raise ValueError(f"vehicles[{i}]: {name} port {port} is beyond 65535")
                 if port in used:
@@ -205,9 +263,9 @@ class Scenario(Model):
                 used[port] = f"{name} port of vehicles[{i}]"
 
     def ports_in_use(self) -> set[int]:
-        return {self.link_port(i) for i in range(len(self.vehicles))} | {
-            self.camera_port(i) for i in range(len(self.vehicles))
-        }
+        n = len(self.vehicles)
+        tcp = {p for i in range(n) if (p := self.tcp_port(i)) is not None}
+        return {self.link_port(i) for i in range(n)} | {self.camera_port(i) for i in range(n)} | tcp
 
     def index_of(self, sysid: int) -> int:
         for i, v in enumerate(self.vehicles):
@@ -323,6 +381,12 @@ def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
                 camera_to=Address(host=scenario.camera_host(i), port=scenario.camera_port(i)),
                 expects_companion=v.companion,
                 links=v.links,
+                autopilot=scenario.autopilot(i),
+                ardupilot=defaults.ardupilot,
+                px4=defaults.px4,
+                tcp=None
+                if (tcp := scenario.tcp_port(i)) is None
+                else Address(host=scenario.network.host, port=tcp),
             )
         )
     return PlantConfig(
@@ -368,4 +432,9 @@ def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> Companio
                 host=scenario.camera_host(index), port=scenario.camera_port(index)
             ),
         ),
+        autopilot=scenario.companion.autopilot or scenario.autopilot(index),
+        ardupilot=scenario.companion.ardupilot,
+        px4=scenario.companion.px4,
+        own_state_source=scenario.companion.own_state_source,
+        home=scenario.home,
     )

@@ -8,7 +8,7 @@ written as YAML lists; UDP addresses; system ids.
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
@@ -53,3 +53,20 @@ class Address(Model):
     host: str = ports.DEFAULT_HOST
     """IPv4 address or host name."""
     port: Port
+
+
+class HomeConfig(Model):
+    """Where NED's origin is on the WGS-84 ellipsoid (for GLOBAL_POSITION_INT)."""
+
+    lat_deg: float = Field(default=47.397742, ge=-90, le=90)
+    lon_deg: float = Field(default=8.545594, ge=-180, le=180)
+    alt_m: float = 488.0
+    """Altitude above mean sea level of NED's origin."""
+
+
+AutopilotKind = Literal["generic", "ardupilot", "px4"]
+"""Which autopilot a vehicle is, or a companion speaks to (``docs/autopilots.md``):
+``generic`` -- this project's acceleration setpoints (SET_POSITION_TARGET_LOCAL_NED,
+type_mask 3135); ``ardupilot`` -- ArduPlane in GUIDED (SET_ATTITUDE_TARGET roll and the
+GUIDED_CHANGE_SPEED / _ALTITUDE commands); ``px4`` -- PX4 fixed-wing offboard (position,
+velocity and acceleration, type_mask 3072)."""

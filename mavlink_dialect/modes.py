@@ -49,3 +49,24 @@ def base_mode(armed: bool, main: MainMode) -> int:
     if armed:
         flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     return int(flags)
+
+
+class PlaneMode(enum.IntEnum):
+    """ArduPlane's flight modes: HEARTBEAT ``custom_mode`` is the number itself
+    (ArduPlane/mode.h ``Mode::Number``); a change is ``MAV_CMD_DO_SET_MODE`` with
+    param1 = ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` and param2 = the number, or SET_MODE."""
+
+    MANUAL = 0
+    CIRCLE = 1
+    STABILIZE = 2
+    TRAINING = 3
+    ACRO = 4
+    FBWA = 5
+    FBWB = 6
+    CRUISE = 7
+    AUTOTUNE = 8
+    AUTO = 10
+    RTL = 11
+    LOITER = 12
+    TAKEOFF = 13
+    GUIDED = 15

@@ -7,6 +7,8 @@ SITL, where instance ``i`` serves its offboard API on UDP ``14540 + i``:
   address its companion sends from;
 * camera stream: the plant sends that UAV's camera packets to
   ``127.0.0.1:15540 + i``, where its companion listens;
+* TCP (vehicles that serve it, by default the ``ardupilot`` ones): the plant listens
+  on ``127.0.0.1:5760 + 10 * i``, as ArduPilot SITL's SERIAL0 does for instance ``i``;
 * ground station: ``udpout:127.0.0.1:14550`` (QGroundControl and MAVProxy
   listen there) carries every vehicle, each with its own system id.
 
@@ -27,3 +29,5 @@ DEFAULT_HOST = "127.0.0.1"
 LINK_BASE_PORT = 14540
 CAMERA_BASE_PORT = 15540
 GCS_PORT = 14550
+TCP_BASE_PORT = 5760
+TCP_PORT_STEP = 10

@@ -13,7 +13,15 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from mavlink_dialect.config_base import Address, Model, PositiveVec3, SystemId, Vec3
+from mavlink_dialect.config_base import (
+    Address,
+    AutopilotKind,
+    HomeConfig,
+    Model,
+    PositiveVec3,
+    SystemId,
+    Vec3,
+)
 from sitl_plant.events import EventConfig
 from sitl_plant.impairment import ImpairmentConfig
 
@@ -51,6 +59,63 @@ class LinksConfig(Model):
     ``links.gcs``, see ``PlantConfig.gcs_inbound``)."""
 
 
+class ArduPlaneEmulation(Model):
+    """The emulated ArduPlane's inner loop and parameters (``sitl_plant/ardupilot.py``).
+
+    Defaults: the roll response measured on a real ArduPlane SITL (63 % of a step in
+    0.51-0.66 s, ``../shared/AUTOPILOTS.md``); the TECS time constants are faster than
+    the real 5.4 s of the default plane so that the paper's small scale can be flown
+    (a scenario at a real aircraft's scale sets its own).
+    """
+
+    roll_time_constant_s: float = Field(default=0.5, gt=0)
+    """First-order response of the bank angle to the commanded one."""
+    roll_limit_deg: float = Field(default=45.0, gt=0, lt=90)
+    """ROLL_LIMIT_DEG: commanded bank angles are clamped to it."""
+    speed_time_constant_s: float = Field(default=1.0, gt=0)
+    """TECS: first-order tracking of the airspeed target (GUIDED_CHANGE_SPEED)."""
+    height_time_constant_s: float = Field(default=1.0, gt=0)
+    """TECS: the climb rate asked for is the height error over this."""
+    pitch_time_constant_s: float = Field(default=0.3, gt=0)
+    """TECS: first-order response of the flight-path angle to the one the climb rate needs."""
+    climb_rate_max_m_s: float = Field(default=5.0, gt=0)
+    """TECS_CLMB_MAX."""
+    sink_rate_max_m_s: float = Field(default=5.0, gt=0)
+    """TECS_SINK_MAX."""
+    airspeed_min_m_s: float = Field(default=0.5, gt=0)
+    """AIRSPEED_MIN: GUIDED_CHANGE_SPEED below it is refused."""
+    airspeed_max_m_s: float = Field(default=30.0, gt=0)
+    """AIRSPEED_MAX: GUIDED_CHANGE_SPEED above it is refused."""
+
+    @model_validator(mode="after")
+    def _airspeeds(self) -> ArduPlaneEmulation:
+        if self.airspeed_min_m_s >= self.airspeed_max_m_s:
+            raise ValueError("airspeed_min_m_s must be below airspeed_max_m_s")
+        return self
+
+
+class Px4Emulation(Model):
+    """The emulated PX4 fixed-wing offboard inner loop (``sitl_plant/px4.py``)."""
+
+    roll_time_constant_s: float = Field(default=0.3, gt=0)
+    """First-order response of the bank angle to the commanded one."""
+    roll_limit_deg: float = Field(default=50.0, gt=0, lt=90)
+    """FW_R_LIM."""
+    path_period_s: float = Field(default=2.0, gt=0)
+    """NPFG_PERIOD-like: the lateral path-following law's period (smaller is tighter)."""
+    path_damping: float = Field(default=0.7, gt=0)
+    """NPFG_DAMPING."""
+    speed_time_constant_s: float = Field(default=1.0, gt=0)
+    """TECS: first-order tracking of the cruise airspeed (FW_AIRSPD_TRIM: the vehicle's
+    ``cruise_speed_m_s``; offboard cannot command another)."""
+    height_time_constant_s: float = Field(default=1.0, gt=0)
+    pitch_time_constant_s: float = Field(default=0.3, gt=0)
+    climb_rate_max_m_s: float = Field(default=5.0, gt=0)
+    """FW_T_CLMB_MAX."""
+    sink_rate_max_m_s: float = Field(default=5.0, gt=0)
+    """FW_T_SINK_MAX."""
+
+
 class VehicleConfig(Model):
     """One simulated UAV and its autopilot."""
 
@@ -72,10 +137,22 @@ class VehicleConfig(Model):
     expects_companion: bool = True
     """In lockstep, wait for this vehicle's companion before the first step."""
     links: LinksConfig = Field(default_factory=LinksConfig)
+    autopilot: AutopilotKind = "generic"
+    """Which autopilot the plant emulates for this vehicle (``docs/autopilots.md``)."""
+    ardupilot: ArduPlaneEmulation = Field(default_factory=ArduPlaneEmulation)
+    """Used when ``autopilot`` is ``ardupilot``."""
+    px4: Px4Emulation = Field(default_factory=Px4Emulation)
+    """Used when ``autopilot`` is ``px4``."""
+    tcp: Address | None = None
+    """Where the plant also serves this vehicle's companion link over TCP (as ArduPilot
+    SITL's SERIAL0 on 5760 + 10 * instance); None: UDP only."""
 
 
 class CameraConfig(Model):
     """The camera of every UAV (paper Section 2.2, Table 1)."""
+
+    enabled: bool = True
+    """False: the plant simulates no camera (``formation camera`` may do it instead)."""
 
     rate_hz: float = Field(default=100.0, gt=0)
     """Frame rate."""
@@ -159,15 +236,6 @@ class LockstepConfig(Model):
     """Wall-clock time a step waits for its setpoints before it proceeds (a counted miss)."""
     startup_timeout_s: float = Field(default=30.0, gt=0)
     """Wall-clock time to wait for every expected companion before the first step."""
-
-
-class HomeConfig(Model):
-    """Where NED's origin is on the WGS-84 ellipsoid (for GLOBAL_POSITION_INT)."""
-
-    lat_deg: float = Field(default=47.397742, ge=-90, le=90)
-    lon_deg: float = Field(default=8.545594, ge=-180, le=180)
-    alt_m: float = 488.0
-    """Altitude above mean sea level of NED's origin."""
 
 
 class PlantConfig(Model):

@@ -501,7 +501,7 @@ class PlantCore:
         return k == 0 or math.floor(k * rate + 1e-9) > math.floor((k - 1) * rate + 1e-9)
 
     def _emit_camera_frame(self) -> None:
-        if not self._camera_due():
+        if not self.config.camera.enabled or not self._camera_due():
             return
         camera = self.config.camera
         image_time_s = max(0.0, self.time_s - camera.latency_s)

@@ -11,7 +11,9 @@ import math
 from dataclasses import dataclass
 
 from mavlink_dialect.codec import MavMessage
+from mavlink_dialect.config_base import HomeConfig
 from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.geodesy import ned_to_geodetic
 from mavlink_dialect.modes import base_mode, custom_mode
 from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY, AccelSetpoint
 from mavlink_dialect.telemetry import (
@@ -20,9 +22,7 @@ from mavlink_dialect.telemetry import (
     time_boot_ms,
     wrap_pi,
 )
-from sitl_plant.config import HomeConfig
 from sitl_plant.flight_modes import FlightState
-from sitl_plant.geodesy import ned_to_geodetic
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,9 +16,9 @@ from typing import Any
 
 import pytest
 
+from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.modes import MainMode, main_mode_of
 from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY, accel_setpoint_message
-from sitl_plant.geodesy import geodetic_to_ned
 from tests.support.formation_run import LiveRun, live_formation
 from tests.support.mavlink_client import connect, mavlink, wait_for
 
