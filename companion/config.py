@@ -144,6 +144,19 @@ class ArduPilotOutput(Model):
     command_period_s: float = Field(default=0.1, ge=0.1)
     """GUIDED_CHANGE_SPEED / _ALTITUDE at most this often each (<= 10 Hz, as ArduPilot's
     navigation loop runs)."""
+    airspeed_min_m_s: float | None = Field(default=None, gt=0)
+    """The autopilot's AIRSPEED_MIN (ArduPlane answers FAILED below it): speed targets are
+    kept at or above it and ``limits.v_min_m_s``; None: ``limits.v_min_m_s`` only."""
+    airspeed_max_m_s: float | None = Field(default=None, gt=0)
+    """The autopilot's AIRSPEED_MAX (FAILED above it): speed targets are kept at or below
+    it; None: no upper bound."""
+
+    @model_validator(mode="after")
+    def _airspeeds(self) -> ArduPilotOutput:
+        low, high = self.airspeed_min_m_s, self.airspeed_max_m_s
+        if low is not None and high is not None and low >= high:
+            raise ValueError("airspeed_min_m_s must be below airspeed_max_m_s")
+        return self
 
 
 class Px4Output(Model):

@@ -12,12 +12,13 @@ from the latest telemetry by its rates (a few milliseconds).
 
 When does it control?
 
-* Lockstep: once per telemetry step -- when LOCAL_POSITION_NED and ATTITUDE
-  of a new ``time_boot_ms`` have both arrived -- with exactly one setpoint
-  stamped with that time. Camera packets of the step are used just before
-  (the plant sends them before the step's telemetry). Everything timed --
-  heartbeats, command retries -- runs on the vehicle's time, so a run
-  repeats exactly.
+* Lockstep: once per telemetry step -- when the position (LOCAL_POSITION_NED,
+  or GLOBAL_POSITION_INT with ``own_state_source: global``) and ATTITUDE of a
+  new ``time_boot_ms`` have both arrived -- with exactly one setpoint stamped
+  with that time (its output profile's answer, ``companion/outputs/``).
+  Camera packets of the step are used just before (the plant sends them
+  before the step's telemetry). Everything timed -- heartbeats, command
+  retries -- runs on the vehicle's time, so a run repeats exactly.
 * Real time: a setpoint goes out at once when a camera packet of the
   reference has been used, and otherwise every control period (the stream an
   autopilot's offboard mode needs); while frames come, they drive the steps
@@ -57,15 +58,15 @@ from companion.estimator import (
     NeighbourEstimator,
     UpdateOutcome,
 )
+from companion.outputs import OutputProfile, OutputStep, make_profile
 from companion.own_state import OwnStateTracker
 from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
-from mavlink_dialect.setpoint import accel_setpoint_fields, velocity_frame_to_ned
+from mavlink_dialect.setpoint import velocity_frame_to_ned
 from mavlink_dialect.telemetry import OwnState, time_boot_ms
 
-MSG_ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 MSG_ID_FORMATION_STATUS = mavlink.MAVLINK_MSG_ID_FORMATION_STATUS
 FUTURE_IMAGE_TOLERANCE_S = 1.0
 """Camera images stamped later than the vehicle's time plus this are refused."""
@@ -142,6 +143,12 @@ class CompanionCore:
             max_consecutive_rejections=estimator.reinit_after_rejections,
             initial_velocity_std_m_s=estimator.initial_velocity_sigma_m_s,
         )
+        self.global_position = config.own_state_source == "global"
+        self._position_type = (
+            "GLOBAL_POSITION_INT" if self.global_position else "LOCAL_POSITION_NED"
+        )
+        home = config.home
+        self._home = (home.lat_deg, home.lon_deg, home.alt_m)
         self.counters: Counter[str] = Counter()
         self.outgoing: list[bytes] = []
         self.last_solve_time_us = 0
@@ -152,7 +159,8 @@ class CompanionCore:
 
     def _start_flight(self) -> None:
         """Everything that belongs to one boot of the autopilot (reset when it restarts)."""
-        self.own = OwnStateTracker()
+        self.own = OwnStateTracker(home=self._home if self.global_position else None)
+        self.profile: OutputProfile = make_profile(self.config)
         self.controller = FormationController(controller_gains(self.config))
         self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
         engagement = self.config.engagement
@@ -161,6 +169,10 @@ class CompanionCore:
             self.config.engage,
             engagement.retry_s,
             engagement.reengage_after_failsafe,
+            self.profile.mode,
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, self.period_s)
+            if self.global_position
+            else None,
         )
         self._reference_seen_s: float | None = None
         self._lost = False
@@ -241,7 +253,7 @@ class CompanionCore:
                 self.counters["link_foreign"] += 1
                 continue
             msg_type = msg.get_type()
-            if msg_type == "LOCAL_POSITION_NED":
+            if msg_type == self._position_type:
                 latest = self.own.latest
                 if latest and msg.time_boot_ms < latest.time_boot_ms - REBOOT_BACKWARDS_MS:
                     self._backwards += 1
@@ -250,16 +262,22 @@ class CompanionCore:
                         self._start_flight()
                 else:
                     self._backwards = 0
-                self.own.on_local_position(msg)
+                if self.global_position:
+                    self.own.on_global_position(msg)
+                else:
+                    self.own.on_local_position(msg)
                 self._telemetry_now_s = now_s
             elif msg_type == "ATTITUDE":
                 self.own.on_attitude(msg)
                 self._telemetry_now_s = now_s
             elif msg_type == "HEARTBEAT":
                 self.engagement.on_heartbeat(msg)
+                if self.own.latest is None:
+                    self.outgoing.extend(map(self.link.encode, self.engagement.before_telemetry()))
             elif msg_type == "COMMAND_ACK":
                 if msg.target_system in (0, self.sysid):
                     self.engagement.on_ack(msg)
+                    self.profile.on_ack(msg)
             else:
                 self.counters[f"ignored_{msg_type.lower()}"] += 1
             stamp = self.own.complete_stamp_ms()
@@ -381,10 +399,12 @@ class CompanionCore:
         state = self._reference_state(time_s)
         estimate: NeighbourEstimate | None = None
         output: ControlOutput | None = None
+        desired_pos: tuple[float, float, float] | None = None
         if self.path is not None:
             output = step_leader(self.controller, self.path, time_s, *_own(own), periods)
             point = self.path.at(time_s)
             ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
+            desired_pos = ref_pos
         elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
             estimator_time = self.estimator.time_s or time_s
             estimate = self.estimator.predicted(max(time_s, estimator_time))
@@ -393,6 +413,8 @@ class CompanionCore:
             output = self.controller.step(
                 *_own(own), ref_pos, ref_vel, self.config.offset_ned_m, periods
             )
+            offset = self.config.offset_ned_m
+            desired_pos = (ref_pos[0] + offset[0], ref_pos[1] + offset[1], ref_pos[2] + offset[2])
         else:
             ref_pos = ref_vel = NAN3
         if output is not None:
@@ -407,14 +429,21 @@ class CompanionCore:
                 limits.v_min_m_s,
             ).accel_cmd_m_s2
         ned = velocity_frame_to_ned(*accel, own.chi_rad, own.gamma_rad)
-        setpoint = accel_setpoint_fields(stamp_ms, self.sysid, AUTOPILOT_COMPONENT_ID, ned)
+        step = OutputStep(
+            stamp_ms,
+            time_s,
+            own,
+            accel,
+            ned,
+            desired_pos,
+            None if desired_pos is None else ref_vel,
+            self.engagement.in_mode,
+        )
+        answer = self.profile.step_frames(step, self.link)
         solve_us = round((clock() - started) * 1e6) if clock else 0
         self.last_solve_time_us = solve_us
         status = self._status(time_s, state, ref_pos, ref_vel, estimate, output, accel, solve_us)
-        frames = [
-            self.link.encode_fields(MSG_ID_SET_POSITION_TARGET_LOCAL_NED, *setpoint),
-            self.link.encode_fields(MSG_ID_FORMATION_STATUS, *status),
-        ]
+        frames = [*answer, self.link.encode_fields(MSG_ID_FORMATION_STATUS, *status)]
         frames.extend(self.link.encode(m) for m in self.engagement.due(time_s))
         if self.lockstep and time_s >= self._next_vehicle_heartbeat_s:
             self._next_vehicle_heartbeat_s = time_s + HEARTBEAT_PERIOD_S
@@ -480,6 +509,7 @@ class CompanionCore:
             },
             "telemetry_refused": self.own.refused,
             "telemetry_out_of_order": self.own.out_of_order,
+            **self.profile.counters(),
             "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),

@@ -1,8 +1,15 @@
-"""The companion's own vehicle, from LOCAL_POSITION_NED and ATTITUDE only.
+"""The companion's own vehicle, from its position telemetry and ATTITUDE only.
 
-A state is formed from the latest LOCAL_POSITION_NED and the latest ATTITUDE
-(the simulated autopilot stamps both with the same ``time_boot_ms``; a real
-one may not, and then the state takes the position's stamp). A short history
+A state is formed from the latest position and the latest ATTITUDE (the
+simulated autopilot stamps both with the same ``time_boot_ms``; a real one
+may not, and then the state takes the position's stamp). The position is
+LOCAL_POSITION_NED, or with ``own_state_source: global`` GLOBAL_POSITION_INT
+(lat/lon 1e-7 deg, alt mm AMSL, vx/vy/vz cm/s NED) converted to NED around
+the formation's home (``mavlink_dialect.geodesy``): separate autopilots have
+separate local origins, but one globe. Its resolution is ~1 cm in position
+and 1 cm/s in velocity. An autopilot without a position yet sends lat = lon
+= 0 (ArduPilot's GCS_Common send_global_position_int sends whatever
+location it has); such a position is refused. A short history
 gives the vehicle's pose at a camera image's time: positions by cubic
 Hermite interpolation through the velocities, angles linearly (course
 unwrapped); past the newest state, positions are extrapolated with its
@@ -19,9 +26,32 @@ from collections import deque
 from dataclasses import dataclass
 
 from mavlink_dialect.codec import MavMessage
+from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.telemetry import OwnState, own_state, wrap_pi
 
 Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class GlobalAsLocal:
+    """A GLOBAL_POSITION_INT in the formation's NED frame, with LOCAL_POSITION_NED's
+    field names (what ``own_state`` reads)."""
+
+    time_boot_ms: int
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+
+
+def global_to_local(msg: MavMessage, home: tuple[float, float, float]) -> GlobalAsLocal:
+    """A GLOBAL_POSITION_INT around ``home`` (lat deg, lon deg, alt m AMSL)."""
+    north, east, down = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, *home)
+    return GlobalAsLocal(
+        int(msg.time_boot_ms), north, east, down, msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -36,8 +66,10 @@ class Pose:
 
 
 class OwnStateTracker:
-    def __init__(self, history: int = 32) -> None:
-        self._position: MavMessage | None = None
+    def __init__(self, history: int = 32, home: tuple[float, float, float] | None = None) -> None:
+        """``home``: (lat deg, lon deg, alt m AMSL) of NED's origin, for GLOBAL_POSITION_INT."""
+        self.home = home
+        self._position: MavMessage | GlobalAsLocal | None = None
         self._attitude: MavMessage | None = None
         self._history: deque[tuple[float, OwnState]] = deque(maxlen=history)
         self.latest: OwnState | None = None
@@ -56,6 +88,19 @@ class OwnStateTracker:
             self.out_of_order += 1
             return None
         self._position = msg
+        return self._refresh()
+
+    def on_global_position(self, msg: MavMessage) -> OwnState | None:
+        """Take a GLOBAL_POSITION_INT (needs ``home``); lat = lon = 0 is no position yet
+        (refused, and counted like a non-finite LOCAL_POSITION_NED)."""
+        assert self.home is not None, "GLOBAL_POSITION_INT needs a home"
+        if msg.lat == 0 and msg.lon == 0:
+            self.refused += 1
+            return None
+        if _older(msg, self._position):
+            self.out_of_order += 1
+            return None
+        self._position = global_to_local(msg, self.home)
         return self._refresh()
 
     def on_attitude(self, msg: MavMessage) -> OwnState | None:
@@ -122,7 +167,7 @@ class OwnStateTracker:
         )
 
 
-def _older(msg: MavMessage, latest: MavMessage | None) -> bool:
+def _older(msg: MavMessage, latest: MavMessage | GlobalAsLocal | None) -> bool:
     """``msg`` is stamped before ``latest`` (an autopilot restart, whose stamps start
     again from zero, is the caller's to detect first)."""
     return latest is not None and int(msg.time_boot_ms) < int(latest.time_boot_ms)
