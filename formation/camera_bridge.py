@@ -1,0 +1,564 @@
+"""The formation's camera for fleets the plant does not simulate: telemetry in, camera packets out.
+
+Pure: datagrams from each vehicle link (``receive``) and timer calls
+(``handle_timer``) with the runner's clock ``now_s`` in, datagrams out
+(``take_outgoing``); no socket, no clock. The camera model itself is the
+plant's (``sitl_plant.camera.camera_frame``, the scenario's ``camera:``
+section, one ``numpy.random.Generator`` seeded like the plant's), so with
+the same states and seed the detections are the plant's.
+
+State of each vehicle. Position and velocity come from GLOBAL_POSITION_INT
+(lat/lon 1e-7 deg, alt mm AMSL, vx/vy/vz cm/s) converted to NED around the
+scenario's ``home`` (``mavlink_dialect.geodesy``): separate SITL instances
+have separate local origins, the geodetic position is common to all. The
+camera frame is ATTITUDE's yaw and pitch (the body frame: a camera is
+mounted on the airframe; roll is left out, as in the plant's model). The
+plant's ATTITUDE is its velocity frame -- yaw = course chi, pitch =
+flight-path angle gamma, exactly, to float32 -- so the geometry is the
+plant camera's; course and flight-path angle taken from the quantised
+velocity (cm/s) would be off by ~0.01 rad at 1.5 m/s and undefined at
+rest, where the paper's cases start. Positions are resolved to ~1 cm by
+GLOBAL_POSITION_INT's integers; that is all the two cameras differ by.
+
+Time bases:
+
+* ``shared`` (default): every vehicle's ``time_boot_ms`` is one clock, as
+  with this project's plant, also in lockstep where wall time means
+  nothing. Frames are delivered at the plant's frame times -- the first
+  scenario step at or after each multiple of 1 / ``rate_hz`` -- and a frame
+  delivered at T describes the world at max(0, T - latency_s). It is
+  computed as soon as every awaited vehicle has reported position and
+  attitude stamped >= T, from each one's history interpolated at the image
+  time (positions by cubic Hermite through the velocities, angles linearly),
+  and is sent at once; ``time_usec`` is the image time on that clock.
+* ``wall``: separate real-time instances, each with its own boot clock.
+  Frames are due every 1 / ``rate_hz`` of the runner's clock. Each
+  vehicle's clock offset is the minimum, over its recent reports, of
+  arrival time minus ``time_boot_ms`` (the report that travelled fastest);
+  its state is interpolated, or extrapolated from its last report (position
+  by velocity, angles by ATTITUDE's body rates), at the image time
+  ``now - latency_s`` on its own clock, and each observer's packets are
+  stamped on its own ``time_boot_ms`` clock.
+
+Awaited vehicles: those heard from (both messages) whose last report
+arrived within ``stale_s`` of the runner's clock; a silent one is left out
+of the frames -- neither seen nor seeing -- until it reports again, so one
+dead link does not stop every camera. The first frame waits for every
+vehicle, or ``STALE_S`` after the first report for those that have reported
+by then; it is the first frame time at or after their first reports.
+
+Requests: once a vehicle is heard, it is asked with
+MAV_CMD_SET_MESSAGE_INTERVAL for GLOBAL_POSITION_INT, then ATTITUDE, at the
+camera rate, each retried every ``REQUEST_RETRY_S`` until acknowledged (one
+at a time: COMMAND_ACK does not say which message it was for). A HEARTBEAT
+(MAV_TYPE_CAMERA) goes to every vehicle once a second, from the vehicle's
+system id and the camera component, as from a camera on board.
+
+Refused telemetry is counted by reason and dropped: an unknown system id,
+a known one on another link, another component than the autopilot, values
+out of range or not finite, no GPS fix (lat = lon = 0), a stamp older than
+the last one (a boot clock that jumps back by more than ``REBOOT_BACKWARDS_S``
+is a reboot: the vehicle's history starts again).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from formation.scenario import Scenario
+from mavlink_dialect.codec import MavCodec, MavMessage
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.geodesy import geodetic_to_ned
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID
+from sitl_plant.camera import camera_frame
+
+TimeBase = Literal["shared", "wall"]
+
+REQUEST_RETRY_S = 0.5
+HEARTBEAT_PERIOD_S = 1.0
+STALE_S = 1.0
+"""A vehicle whose last report is older than this (runner's clock) is not awaited."""
+OFFSET_SAMPLES = 200
+"""Reports the wall time base's clock offset is the minimum over."""
+HISTORY_S = 2.0
+"""How much of each vehicle's past is kept (the image time is latency_s back)."""
+MAX_EXTRAPOLATION_S = 0.5
+REBOOT_BACKWARDS_S = 1.0
+MAX_CATCH_UP_FRAMES = 1000
+"""Shared time base: frames computed in one call at most (later ones wait for the next)."""
+_STREAMS = (
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE,
+)
+
+
+@dataclass(frozen=True, slots=True)
+class ToVehicle:
+    """A datagram for a vehicle link (its URL as given)."""
+
+    link: str
+    sysid: int
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class ToCompanion:
+    """The camera packets of one frame for one observer's companion."""
+
+    observer_sysid: int
+    host: str
+    port: int
+    data: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class _Position:
+    time_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class _Attitude:
+    time_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rates_rad_s: tuple[float, float, float]
+    """Body rates p, q, r."""
+
+
+@dataclass
+class _Track:
+    """What one vehicle has reported, on its own boot clock (seconds)."""
+
+    sysid: int
+    index: int
+    link: str
+    positions: deque[_Position] = field(default_factory=deque)
+    attitudes: deque[_Attitude] = field(default_factory=deque)
+    offsets_s: deque[float] = field(default_factory=lambda: deque(maxlen=OFFSET_SAMPLES))
+    first_time_s: float | None = None
+    heard: bool = False
+    """Its autopilot has said anything (the interval requests start then)."""
+    last_report_now_s: float | None = None
+    """When its last position or attitude arrived (runner's clock)."""
+    requested: int = 0
+    """Streams whose interval was acknowledged (in ``_STREAMS`` order)."""
+    next_request_now_s: float = 0.0
+
+    @property
+    def reported_s(self) -> float | None:
+        """The stamp both streams have reached."""
+        if not self.positions or not self.attitudes:
+            return None
+        return min(self.positions[-1].time_s, self.attitudes[-1].time_s)
+
+    @property
+    def offset_s(self) -> float | None:
+        return min(self.offsets_s) if self.offsets_s else None
+
+    def reset(self) -> None:
+        self.positions.clear()
+        self.attitudes.clear()
+        self.offsets_s.clear()
+        self.first_time_s = None
+
+    def state_at(self, time_s: float) -> tuple[float, float, float, float, float, float]:
+        """(x, y, z, v, chi, gamma) at ``time_s``: the camera model's state row."""
+        pos, vel = _position_at(self.positions, time_s)
+        pitch, yaw = _attitude_at(self.attitudes, time_s)
+        return (*pos, math.sqrt(sum(c * c for c in vel)), yaw, pitch)
+
+
+class CameraBridge:
+    """Telemetry of a fleet in, the scenario's camera packets out."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        links: dict[int, str],
+        time_base: TimeBase = "shared",
+        seed: int | None = None,
+    ) -> None:
+        """``links``: each observed vehicle's system id -> the link it reports on."""
+        self.scenario = scenario
+        self.camera = scenario.camera
+        self.time_base: TimeBase = time_base
+        self.rng = np.random.default_rng(scenario.seed if seed is None else seed)
+        self.tracks: dict[int, _Track] = {}
+        for sysid, link in links.items():
+            try:
+                index = scenario.index_of(sysid)
+            except KeyError:
+                raise ValueError(
+                    f"vehicle {sysid}: no UAV with that sysid in the scenario"
+                ) from None
+            self.tracks[sysid] = _Track(sysid, index, link)
+        self.ordered = sorted(self.tracks.values(), key=lambda t: t.index)
+        self.decoders = {link: MavCodec(0, 0) for link in sorted(set(links.values()))}
+        self.link_codecs = {s: MavCodec(s, CAMERA_COMPONENT_ID) for s in self.tracks}
+        self.camera_codecs = {s: MavCodec(s, CAMERA_COMPONENT_ID) for s in self.tracks}
+        self.addresses = {
+            s: (scenario.camera_host(t.index), scenario.camera_port(t.index))
+            for s, t in self.tracks.items()
+        }
+        self.frame_index = 0
+        self.next_step: int | None = None
+        """Shared time base: the step of the next frame (None until the first reports)."""
+        self.next_frame_now_s: float | None = None
+        """Wall time base: when the next frame is due on the runner's clock."""
+        self.next_heartbeat_now_s = 0.0
+        self.first_report_now_s = math.inf
+        self.counters: Counter[str] = Counter()
+        self.refused: Counter[str] = Counter()
+        self.detections: Counter[str] = Counter()
+        self.outgoing: list[ToVehicle | ToCompanion] = []
+
+    # -- input --------------------------------------------------------------------
+
+    def receive(self, link: str, data: bytes, now_s: float) -> None:
+        """A datagram (or, on a byte stream, whole frames) from ``link``."""
+        decoded = self.decoders[link].decode(data)
+        for error in decoded.errors:
+            self.counters[f"decode_error_{error.kind.value}"] += 1
+        for msg in decoded.messages:
+            self._message(link, msg, now_s)
+        if self.time_base == "shared":
+            self._frames_shared(now_s)
+
+    def _message(self, link: str, msg: MavMessage, now_s: float) -> None:
+        msg_type = msg.get_type()
+        if msg_type not in ("GLOBAL_POSITION_INT", "ATTITUDE", "COMMAND_ACK", "HEARTBEAT"):
+            return
+        track = self.tracks.get(msg.get_srcSystem())
+        if track is None:
+            self.refused["unknown_sysid"] += 1
+            return
+        if track.link != link:
+            self.refused["wrong_link"] += 1
+            return
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            self.refused["not_autopilot"] += 1
+            return
+        if not track.heard:
+            track.heard = True
+            track.next_request_now_s = now_s
+        if msg_type == "COMMAND_ACK":
+            self._ack(track, msg)
+            return
+        if msg_type == "HEARTBEAT":
+            return
+        sample = (
+            _position(msg, self.scenario) if msg_type == "GLOBAL_POSITION_INT" else _attitude(msg)
+        )
+        if isinstance(sample, str):
+            self.refused[sample] += 1
+            return
+        history: deque[_Position] | deque[_Attitude]
+        history = track.positions if isinstance(sample, _Position) else track.attitudes
+        if history and sample.time_s <= history[-1].time_s:
+            if sample.time_s < history[-1].time_s - REBOOT_BACKWARDS_S:
+                track.reset()
+                self.counters["vehicle_clock_resets"] += 1
+            else:
+                self.refused[
+                    "duplicate" if sample.time_s == history[-1].time_s else "out_of_order"
+                ] += 1
+                return
+        history.append(sample)  # type: ignore[arg-type]
+        while history[0].time_s < sample.time_s - HISTORY_S and len(history) > 2:
+            history.popleft()
+        track.offsets_s.append(now_s - sample.time_s)
+        if track.first_time_s is None and track.reported_s is not None:
+            track.first_time_s = track.reported_s
+        track.last_report_now_s = now_s
+        if self.first_report_now_s == math.inf:
+            self.first_report_now_s = now_s
+
+    def _ack(self, track: _Track, msg: MavMessage) -> None:
+        if int(msg.command) != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL or track.requested >= len(
+            _STREAMS
+        ):
+            return
+        if int(msg.result) == mavlink.MAV_RESULT_ACCEPTED:
+            self.counters["intervals_accepted"] += 1
+        else:
+            self.counters[f"intervals_refused_result_{int(msg.result)}"] += 1
+        track.requested += 1
+        track.next_request_now_s = 0.0  # the next stream at once
+
+    # -- timers -------------------------------------------------------------------
+
+    def next_timer(self) -> float:
+        """The runner's time at which ``handle_timer`` has something to do."""
+        due = [self.next_heartbeat_now_s]
+        due += [
+            t.next_request_now_s for t in self.ordered if t.heard and t.requested < len(_STREAMS)
+        ]
+        if self.time_base == "wall" and self.next_frame_now_s is not None:
+            due.append(self.next_frame_now_s)
+        return min(due)
+
+    def handle_timer(self, now_s: float) -> None:
+        if now_s >= self.next_heartbeat_now_s:
+            self.next_heartbeat_now_s = now_s + HEARTBEAT_PERIOD_S
+            for track in self.ordered:
+                self._to_vehicle(track, _heartbeat())
+        for track in self.ordered:
+            if (
+                track.heard
+                and track.requested < len(_STREAMS)
+                and now_s >= track.next_request_now_s
+            ):
+                track.next_request_now_s = now_s + REQUEST_RETRY_S
+                self._to_vehicle(track, self._interval_request(track))
+                self.counters["interval_requests"] += 1
+        if self.time_base == "wall":
+            self._frames_wall(now_s)
+        else:
+            self._frames_shared(now_s)
+
+    def _interval_request(self, track: _Track) -> MavMessage:
+        interval_us = 1e6 / self.camera.rate_hz
+        return mavlink.MAVLink_command_long_message(
+            track.sysid,
+            AUTOPILOT_COMPONENT_ID,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            float(_STREAMS[track.requested]),
+            interval_us,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
+
+    def _to_vehicle(self, track: _Track, msg: MavMessage) -> None:
+        data = self.link_codecs[track.sysid].encode(msg)
+        self.outgoing.append(ToVehicle(track.link, track.sysid, data))
+
+    def take_outgoing(self) -> list[ToVehicle | ToCompanion]:
+        out, self.outgoing = self.outgoing, []
+        return out
+
+    # -- frames -------------------------------------------------------------------
+
+    def _awaited(self, now_s: float) -> list[_Track]:
+        out = []
+        for track in self.ordered:
+            last = track.last_report_now_s
+            if track.reported_s is not None and last is not None and now_s - last <= STALE_S:
+                out.append(track)
+        return out
+
+    def _frames_shared(self, now_s: float) -> None:
+        awaited = self._awaited(now_s)
+        if not awaited:
+            return
+        dt = self.scenario.dt_s
+        if self.next_step is None:
+            if len(awaited) < len(self.ordered) and now_s - self.first_report_now_s < STALE_S:
+                return  # the others may be on their way
+            start = max(t.first_time_s or 0.0 for t in awaited)
+            self.next_step = self._frame_step_from(math.ceil(start / dt - 1e-9))
+        for _ in range(MAX_CATCH_UP_FRAMES):
+            delivery_s = self.next_step * dt
+            if any((t.reported_s or 0.0) < delivery_s - 1e-9 for t in awaited):
+                return
+            image_s = max(0.0, delivery_s - self.camera.latency_s)
+            rows = [t.state_at(image_s) for t in awaited]
+            self._emit(awaited, rows, [image_s] * len(awaited))
+            self.next_step = self._frame_step_from(self.next_step + 1)
+
+    def _frame_step_from(self, step: int) -> int:
+        """The first step >= ``step`` at which the plant delivers a camera frame."""
+        rate = self.camera.rate_hz * self.scenario.dt_s
+        while not _camera_due(step, rate):
+            step += 1
+        return step
+
+    def _frames_wall(self, now_s: float) -> None:
+        period = 1.0 / self.camera.rate_hz
+        if self.next_frame_now_s is None:
+            self.next_frame_now_s = math.ceil(now_s / period) * period
+        if now_s < self.next_frame_now_s:
+            return
+        behind = math.floor((now_s - self.next_frame_now_s) / period)
+        if behind > 0:
+            self.counters["frames_skipped_late"] += behind
+        delivery_s = self.next_frame_now_s + behind * period
+        self.next_frame_now_s = delivery_s + period
+        image_now_s = delivery_s - self.camera.latency_s
+        seen, rows, stamps = [], [], []
+        for track in self._awaited(now_s):
+            offset = track.offset_s
+            if offset is None:
+                continue
+            vehicle_s = image_now_s - offset
+            if vehicle_s - (track.reported_s or 0.0) > MAX_EXTRAPOLATION_S:
+                continue
+            seen.append(track)
+            rows.append(track.state_at(vehicle_s))
+            stamps.append(max(0.0, vehicle_s))
+        if seen:
+            self._emit(seen, rows, stamps)
+
+    def _emit(
+        self,
+        tracks: list[_Track],
+        rows: list[tuple[float, float, float, float, float, float]],
+        image_times_s: list[float],
+    ) -> None:
+        states = np.array(rows, dtype=np.float64)
+        found, counts = camera_frame(states, self.camera, self.rng)
+        self.counters["frames"] += 1
+        self.detections["detected"] += counts.detected
+        self.detections["outside_fov"] += counts.outside_fov
+        self.detections["outside_range"] += counts.outside_range
+        self.detections["dropped"] += counts.dropped
+        n, m = len(self.ordered), len(tracks)
+        self.detections["not_reporting"] += n * (n - 1) - m * (m - 1)
+        frames: dict[int, list[bytes]] = {}
+        camera = self.camera
+        for d in found:
+            observer, detected = tracks[d.observer], tracks[d.detected]
+            frame = self.camera_codecs[observer.sysid].encode_fields(
+                mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING,
+                round(image_times_s[d.observer] * 1e6),
+                self.frame_index,
+                observer.sysid,
+                detected.sysid,
+                d.range_m,
+                d.azimuth_rad,
+                d.elevation_rad,
+                camera.range_sigma_m,
+                camera.angle_sigma_rad,
+                mavlink.FORMATION_CAMERA_FLAGS_DETECTED,
+            )
+            frames.setdefault(observer.sysid, []).append(frame)
+        for sysid, observer_frames in frames.items():
+            host, port = self.addresses[sysid]
+            self.outgoing.append(ToCompanion(sysid, host, port, b"".join(observer_frames)))
+        self.frame_index += 1
+
+    # -- records ------------------------------------------------------------------
+
+    def stats(self) -> dict[str, object]:
+        vehicles = {}
+        for t in self.ordered:
+            vehicles[str(t.sysid)] = {
+                "link": t.link,
+                "last_position_time_boot_ms": None
+                if not t.positions
+                else round(t.positions[-1].time_s * 1000),
+                "last_attitude_time_boot_ms": None
+                if not t.attitudes
+                else round(t.attitudes[-1].time_s * 1000),
+                "clock_offset_s": t.offset_s,
+                "intervals_acknowledged": t.requested,
+            }
+        return {
+            "time_base": self.time_base,
+            "frames": self.counters["frames"],
+            "frame_index": self.frame_index,
+            "detections": dict(sorted(self.detections.items())),
+            "telemetry_refused": dict(sorted(self.refused.items())),
+            "counters": dict(sorted(self.counters.items())),
+            "vehicles": vehicles,
+        }
+
+
+def _camera_due(step: int, frames_per_step: float) -> bool:
+    """The plant's rule (sitl_plant/core.py ``_camera_due``)."""
+    return step == 0 or math.floor(step * frames_per_step + 1e-9) > math.floor(
+        (step - 1) * frames_per_step + 1e-9
+    )
+
+
+def _heartbeat() -> MavMessage:
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+    )
+
+
+def _position(msg: MavMessage, scenario: Scenario) -> _Position | str:
+    """A GLOBAL_POSITION_INT in the formation's NED frame, or why it is refused."""
+    lat, lon = int(msg.lat) * 1e-7, int(msg.lon) * 1e-7
+    if lat == 0 and lon == 0:
+        return "no_fix"
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        return "out_of_range"
+    home = scenario.home
+    pos = geodetic_to_ned(lat, lon, int(msg.alt) * 1e-3, home.lat_deg, home.lon_deg, home.alt_m)
+    vel = (int(msg.vx) * 0.01, int(msg.vy) * 0.01, int(msg.vz) * 0.01)
+    return _Position(int(msg.time_boot_ms) * 1e-3, pos, vel)
+
+
+def _attitude(msg: MavMessage) -> _Attitude | str:
+    values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+    floats = tuple(float(v) for v in values)
+    if not all(math.isfinite(v) for v in floats):
+        return "not_finite"
+    roll, pitch, yaw, p, q, r = floats
+    if abs(pitch) > math.pi / 2 + 1e-6 or abs(roll) > math.pi + 1e-6 or abs(yaw) > math.tau:
+        return "out_of_range"
+    return _Attitude(int(msg.time_boot_ms) * 1e-3, roll, pitch, yaw, (p, q, r))
+
+
+def _position_at(
+    history: deque[_Position], time_s: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Position and velocity at ``time_s``: cubic Hermite between reports, the first one
+    before them, the last one moved on by its velocity after them."""
+    first, last = history[0], history[-1]
+    if time_s <= first.time_s:
+        return first.pos_ned_m, first.vel_ned_m_s
+    if time_s >= last.time_s:
+        dt = time_s - last.time_s
+        p, v = last.pos_ned_m, last.vel_ned_m_s
+        return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt), v
+    k = len(history) - 1
+    while history[k - 1].time_s > time_s:
+        k -= 1
+    a, b = history[k - 1], history[k]
+    h = b.time_s - a.time_s
+    u = (time_s - a.time_s) / h
+    u2, u3 = u * u, u * u * u
+    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
+    pos = tuple(
+        h00 * pa + h10 * h * va + h01 * pb + h11 * h * vb
+        for pa, va, pb, vb in zip(
+            a.pos_ned_m, a.vel_ned_m_s, b.pos_ned_m, b.vel_ned_m_s, strict=True
+        )
+    )
+    vel = tuple(va + u * (vb - va) for va, vb in zip(a.vel_ned_m_s, b.vel_ned_m_s, strict=True))
+    return (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2])
+
+
+def _attitude_at(history: deque[_Attitude], time_s: float) -> tuple[float, float]:
+    """(pitch, yaw) at ``time_s``: linear between reports (yaw the short way round), the
+    first one before them, the last one turned on by its Euler rates after them."""
+    first, last = history[0], history[-1]
+    if time_s <= first.time_s:
+        return first.pitch_rad, first.yaw_rad
+    if time_s >= last.time_s:
+        dt = time_s - last.time_s
+        _p, q, r = last.rates_rad_s
+        c_roll, s_roll = math.cos(last.roll_rad), math.sin(last.roll_rad)
+        pitch_rate = q * c_roll - r * s_roll
+        yaw_rate = (q * s_roll + r * c_roll) / max(1e-6, math.cos(last.pitch_rad))
+        return last.pitch_rad + pitch_rate * dt, last.yaw_rad + yaw_rate * dt
+    k = len(history) - 1
+    while history[k - 1].time_s > time_s:
+        k -= 1
+    a, b = history[k - 1], history[k]
+    u = (time_s - a.time_s) / (b.time_s - a.time_s)
+    turn = math.remainder(b.yaw_rad - a.yaw_rad, math.tau)
+    return a.pitch_rad + u * (b.pitch_rad - a.pitch_rad), a.yaw_rad + u * turn
