@@ -11,11 +11,14 @@ from companion.config import CompanionConfig
 from companion.core import CompanionCore
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
-from mavlink_dialect.modes import MainMode, base_mode, custom_mode
+from mavlink_dialect.geodesy import ned_to_geodetic
+from mavlink_dialect.modes import MainMode, PlaneMode, base_mode, custom_mode
 from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY
 from mavlink_dialect.telemetry import attitude_message, local_position_ned_message
 
 DT = 0.01
+HOME = (47.397742, 8.545594, 488.0)
+"""``HomeConfig``'s default."""
 
 
 def follower(**changes: Any) -> CompanionConfig:
@@ -50,6 +53,25 @@ class Autopilot:
         self.chi_rad = 0.0
         self.gamma_rad = 0.0
         """The attitude its telemetry reports (the position is north, level, regardless)."""
+        self.plane_mode: PlaneMode | None = None
+        """An ArduPlane's mode: its HEARTBEAT is ArduPilot's (else PX4-style, generic)."""
+        self.global_position = False
+        """GLOBAL_POSITION_INT (around the default home) as well as LOCAL_POSITION_NED."""
+
+    def heartbeat(self) -> Any:
+        if self.plane_mode is not None:
+            armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+            return mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_FIXED_WING,
+                mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed,
+                int(self.plane_mode),
+                4,
+                3,
+            )
+        return mavlink.MAVLink_heartbeat_message(
+            1, 0, base_mode(self.armed, self.mode), custom_mode(self.mode), 4, 3
+        )
 
     def pos(self, t: float) -> tuple[float, float, float]:
         return (2.0 * t, 0.0, -10.0)
@@ -58,15 +80,18 @@ class Autopilot:
         ms = round(t * 1000)
         msgs = []
         if heartbeat:
-            msgs.append(
-                mavlink.MAVLink_heartbeat_message(
-                    1, 0, base_mode(self.armed, self.mode), custom_mode(self.mode), 4, 3
-                )
-            )
+            msgs.append(self.heartbeat())
         msgs += [
             local_position_ned_message(ms, self.pos(t), 2.0, self.chi_rad, self.gamma_rad),
             attitude_message(ms, self.chi_rad, self.gamma_rad, 0.0, 0.0),
         ]
+        if self.global_position:
+            lat, lon, alt = ned_to_geodetic(self.pos(t), *HOME)
+            msgs.append(
+                mavlink.MAVLink_global_position_int_message(
+                    ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1e3), 0, 200, 0, 0, 0
+                )
+            )
         self.core.receive_link(
             b"".join(self.link.encode(m) for m in msgs), t if now is None else now
         )
@@ -327,3 +352,102 @@ def test_lockstep_frames_without_telemetry_do_not_pile_up() -> None:
     for k in range(1, 200):
         ap.frame(k * DT)
     assert ap.core.counters["camera_pending_dropped"] == 199 - 64
+
+
+ANSWERS = {
+    "generic": "SET_POSITION_TARGET_LOCAL_NED",
+    "px4": "SET_POSITION_TARGET_LOCAL_NED",
+    "ardupilot": "SET_ATTITUDE_TARGET",
+}
+
+
+@pytest.mark.parametrize("autopilot", sorted(ANSWERS))
+def test_each_profile_answers_each_lockstep_step_once_stamped_with_its_time(
+    autopilot: str,
+) -> None:
+    ap = Autopilot(CompanionCore(follower(autopilot=autopilot)))
+    ap.plane_mode = PlaneMode.GUIDED if autopilot == "ardupilot" else None
+    for k in range(30):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT, heartbeat=k == 0)
+        ap.telemetry(k * DT)  # a repeated step is not answered again
+    answers = ap.of_type(ANSWERS[autopilot])
+    assert [m.time_boot_ms for m in answers] == [k * 10 for k in range(30)]
+    others = {"SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"} - {ANSWERS[autopilot]}
+    assert not [m for m in ap.sent if m.get_type() in others]
+    assert len(ap.of_type("FORMATION_STATUS")) == 30
+    if autopilot == "px4":
+        assert {m.type_mask for m in answers} == {3072}
+    commands = [m.command for m in ap.of_type("COMMAND_INT")]
+    if autopilot == "ardupilot":  # speed and altitude, each at most every 0.1 s
+        assert 2 <= commands.count(43000) <= 3 and 1 <= commands.count(43001) <= 3
+    else:
+        assert commands == []
+
+
+def test_ardupilot_engages_guided_until_acknowledged_or_shown_then_arms() -> None:
+    ap = Autopilot(CompanionCore(follower(autopilot="ardupilot")))
+    ap.plane_mode, ap.armed = PlaneMode.FBWA, False
+    for k in range(250):
+        ap.telemetry(k * DT, heartbeat=k % 100 == 0)
+    commands = ap.of_type("COMMAND_LONG")
+    assert [c.command for c in commands] == [mavlink.MAV_CMD_DO_SET_MODE] * 3  # at 0, 1, 2 s
+    assert {(c.param1, c.param2, c.param3) for c in commands} == {(1.0, 15.0, 0.0)}
+    assert ap.of_type("COMMAND_INT") == []  # no GUIDED_CHANGE_* outside GUIDED
+    ap.plane_mode = PlaneMode.GUIDED  # the HEARTBEAT shows it done, without an ACK
+    for k in range(250, 260):
+        ap.telemetry(k * DT, heartbeat=k == 250)
+    assert ap.of_type("COMMAND_LONG")[-1].command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+    assert {m.command for m in ap.of_type("COMMAND_INT")} == {43000, 43001}
+    ack = mavlink.MAVLink_command_ack_message(43000, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 2, 191)
+    ap.core.receive_link(ap.link.encode(ack), 2.6)
+    ack = mavlink.MAVLink_command_ack_message(43001, mavlink.MAV_RESULT_FAILED, 0, 0, 2, 191)
+    ap.core.receive_link(ap.link.encode(ack), 2.6)
+    counters = ap.core.counters_dict()
+    assert counters["guided_change_speed"] == {"accepted": 1, "sent": 1}
+    assert counters["guided_change_altitude"] == {"failed": 1, "sent": 1}
+
+
+def test_a_px4_heartbeat_does_not_show_guided() -> None:
+    ap = Autopilot(CompanionCore(follower(autopilot="ardupilot")))
+    ap.mode = MainMode.OFFBOARD  # custom_mode 6 << 16 of a generic autopilot
+    for k in range(120):
+        ap.telemetry(k * DT, heartbeat=k % 100 == 0)
+    assert [c.param2 for c in ap.of_type("COMMAND_LONG")] == [15.0, 15.0]
+
+
+def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int() -> None:
+    core = CompanionCore(follower(own_state_source="global"))
+    ap = Autopilot(core)
+    hello = ap.link.encode(ap.heartbeat())
+    for now in (0.0, 1.0):  # before telemetry: each heartbeat carries the request
+        core.receive_link(hello, now)
+    requests = ap.collect()
+    assert [(m.command, m.param1, m.param2) for m in requests] == [
+        (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 33.0, 10_000.0)
+    ] * 2
+    ap.telemetry(0.0)  # LOCAL_POSITION_NED and ATTITUDE only: no step
+    assert ap.of_type("SET_POSITION_TARGET_LOCAL_NED") == []
+    ap.global_position = True
+    for k in range(1, 4):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+    assert [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")] == [10, 20, 30]
+    assert core.counters["ignored_local_position_ned"] == 4
+    assert core.own.latest is not None
+    assert core.own.latest.pos_ned_m == pytest.approx((0.06, 0.0, -10.0), abs=0.01)
+    # retried on the vehicle's time until acknowledged
+    for k in range(4, 250):
+        ap.telemetry(k * DT)
+    intervals = [
+        m for m in ap.of_type("COMMAND_LONG") if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    ]
+    assert len(intervals) == 2 + 3  # at 0.01, 1.01, 2.01 s
+    ack = mavlink.MAVLink_command_ack_message(
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 2, 191
+    )
+    core.receive_link(ap.link.encode(ack), 2.5)
+    for k in range(250, 400):
+        ap.telemetry(k * DT)
+    assert len([m for m in ap.of_type("COMMAND_LONG") if m.param1 == 33.0]) == 5
+    assert core.engagement.stream_granted

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from companion.own_state import OwnStateTracker
 from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.geodesy import ned_to_geodetic
 from mavlink_dialect.telemetry import attitude_message, local_position_ned_message
 
 
@@ -84,3 +88,44 @@ def test_angles_interpolate_across_the_wrap_and_extrapolate_with_the_rates() -> 
     before = tracker.pose_at(-1.0)
     assert before is not None
     assert before.pos_ned_m[0] == 0.0
+
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def global_position(
+    ms: int, pos_ned_m: tuple[float, float, float], vel: tuple[float, float, float]
+) -> object:
+    """GLOBAL_POSITION_INT as an autopilot sends it: 1e-7 deg, mm AMSL, cm/s."""
+    lat, lon, alt = ned_to_geodetic(pos_ned_m, *HOME)
+    vx, vy, vz = (round(v * 100) for v in vel)
+    return wire(
+        mavlink.MAVLink_global_position_int_message(
+            ms, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0, vx, vy, vz, 0
+        )
+    )
+
+
+def test_global_position_round_trips_around_home_within_its_resolution() -> None:
+    tracker = OwnStateTracker(home=HOME)
+    pos, vel = (1234.567, -2345.678, -87.654), (12.344, -6.789, 1.236)
+    tracker.on_global_position(global_position(40, pos, vel))
+    state = tracker.on_attitude(wire(attitude_message(40, 0.5, 0.0, 0.0, 0.0)))
+    assert state is not None
+    assert tracker.complete_stamp_ms() == 40
+    # 1e-7 deg is 1.1 cm of latitude, 0.75 cm of longitude here; altitude in mm
+    assert state.pos_ned_m == pytest.approx(pos, abs=0.01)
+    assert state.vel_ned_m_s == pytest.approx(vel, abs=0.005)  # cm/s
+    assert state.speed_m_s == pytest.approx(math.hypot(*vel), abs=0.01)
+
+
+def test_a_global_position_of_lat_lon_zero_is_no_position_yet() -> None:
+    tracker = OwnStateTracker(home=HOME)
+    empty = mavlink.MAVLink_global_position_int_message(10, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert tracker.on_global_position(wire(empty)) is None
+    tracker.on_attitude(wire(attitude_message(10, 0.0, 0.0, 0.0, 0.0)))
+    assert tracker.refused == 1
+    assert tracker.latest is None and tracker.complete_stamp_ms() is None
+    tracker.on_global_position(global_position(20, (5.0, 0.0, -1.0), (1.0, 0.0, 0.0)))
+    tracker.on_global_position(global_position(10, (4.0, 0.0, -1.0), (1.0, 0.0, 0.0)))
+    assert tracker.out_of_order == 1

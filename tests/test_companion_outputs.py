@@ -1,0 +1,259 @@
+"""The companion's output profiles: each autopilot's exact wire format, command pacing, ACKs."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from companion.config import CompanionConfig
+from companion.outputs import OutputStep, make_profile
+from companion.outputs.ardupilot import (
+    G_M_S2,
+    PLANE_GUIDED,
+    ArduPlaneOutput,
+    quaternion_from_euler,
+)
+from companion.outputs.px4 import predicted_setpoint
+from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.setpoint import velocity_frame_to_ned
+from mavlink_dialect.telemetry import OwnState
+
+HOME_ALT_M = 488.0
+
+
+def config(autopilot: str, **changes: Any) -> CompanionConfig:
+    data: dict[str, Any] = {
+        "sysid": 2,
+        "role": "follower",
+        "reference_sysid": 1,
+        "autopilot": autopilot,
+        "limits": {"v_min_m_s": 0.5, "cruise_speed_m_s": 1.5},
+    }
+    data.update(changes)
+    return CompanionConfig.model_validate(data)
+
+
+def step(
+    t: float = 1.0,
+    accel: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    speed: float = 2.0,
+    chi: float = 0.3,
+    gamma: float = 0.1,
+    desired: tuple[float, float, float] | None = (1.0, 2.0, -10.0),
+    desired_vel: tuple[float, float, float] = (2.0, 0.0, -0.5),
+    in_mode: bool = True,
+    pos: tuple[float, float, float] = (3.0, 4.0, -12.0),
+) -> OutputStep:
+    h = speed * math.cos(gamma)
+    vel = (h * math.cos(chi), h * math.sin(chi), -speed * math.sin(gamma))
+    own = OwnState(round(t * 1000), pos, vel, speed, chi, gamma, chi + 0.02, 0.15)
+    return OutputStep(
+        round(t * 1000),
+        t,
+        own,
+        accel,
+        velocity_frame_to_ned(*accel, chi, gamma),
+        desired,
+        None if desired is None else desired_vel,
+        in_mode,
+    )
+
+
+def sent(profile: Any, s: OutputStep) -> list[Any]:
+    link = MavCodec(2, 191)
+    frames = profile.step_frames(s, link)
+    return [MavCodec(250, 1).decode(f).messages[0] for f in frames]
+
+
+def roll_of(q: list[float]) -> float:
+    w, x, y, z = q
+    return math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+
+
+def pitch_yaw_of(q: list[float]) -> tuple[float, float]:
+    w, x, y, z = q
+    return math.asin(2 * (w * y - z * x)), math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def test_generic_is_the_acceleration_only_setpoint() -> None:
+    s = step(accel=(0.3, -0.4, 0.5))
+    (msg,) = sent(make_profile(config("generic")), s)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (msg.type_mask, msg.coordinate_frame, msg.time_boot_ms) == (3135, 1, 1000)
+    assert (msg.afx, msg.afy, msg.afz) == pytest.approx(s.accel_ned_m_s2, abs=1e-6)
+    assert (msg.x, msg.vx) == (0.0, 0.0)
+
+
+def test_px4_sends_the_predicted_path_with_position_velocity_and_acceleration() -> None:
+    s = step(accel=(0.3, -0.4, 0.5))
+    (msg,) = sent(make_profile(config("px4", px4={"horizon_s": 0.5})), s)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert (msg.type_mask, msg.coordinate_frame, msg.time_boot_ms) == (3072, 1, 1000)
+    assert (msg.target_system, msg.target_component) == (2, 1)
+    a = s.accel_ned_m_s2
+    p, v = s.own.pos_ned_m, s.own.vel_ned_m_s
+    h = 0.5
+    assert (msg.x, msg.y, msg.z) == pytest.approx(
+        tuple(pi + vi * h + ai * h * h / 2 for pi, vi, ai in zip(p, v, a, strict=True)), abs=1e-5
+    )
+    assert (msg.vx, msg.vy, msg.vz) == pytest.approx(
+        tuple(vi + ai * h for vi, ai in zip(v, a, strict=True)), abs=1e-6
+    )
+    assert (msg.afx, msg.afy, msg.afz) == pytest.approx(a, abs=1e-6)
+
+
+def test_px4_prediction_at_zero_horizon_is_the_present_state() -> None:
+    assert predicted_setpoint((1, 2, 3), (4, 5, 6), (7, 8, 9), 0.0) == ((1, 2, 3), (4, 5, 6))
+    assert predicted_setpoint((0, 0, 0), (1, 0, 0), (0, 2, 0), 2.0) == ((2, 4, 0), (1, 4, 0))
+
+
+def test_ardupilot_sends_roll_only_attitude_targets_from_the_bank_angle_formula() -> None:
+    s = step(accel=(0.2, -0.7, 1.3))
+    msg = sent(make_profile(config("ardupilot")), s)[0]
+    assert msg.get_type() == "SET_ATTITUDE_TARGET"
+    assert (msg.time_boot_ms, msg.type_mask) == (1000, 198)
+    assert (msg.target_system, msg.target_component) == (2, 1)
+    gamma = s.own.gamma_rad
+    phi = math.atan2(1.3 * math.cos(gamma), G_M_S2 * math.cos(gamma) + 0.7)
+    assert roll_of(msg.q) == pytest.approx(phi, abs=1e-6)
+    # pitch and yaw are the vehicle's own (ArduPlane reads only roll with mask 198)
+    assert pitch_yaw_of(msg.q) == pytest.approx((0.15, 0.32), abs=1e-6)
+    assert (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate, msg.thrust) == (0, 0, 0, 0)
+
+
+@pytest.mark.parametrize("a_z", [60.0, -60.0])
+def test_ardupilot_bank_is_clamped_at_the_roll_limit(a_z: float) -> None:
+    profile = make_profile(config("ardupilot", ardupilot={"roll_limit_deg": 30.0}))
+    msg = sent(profile, step(accel=(0.0, 0.0, a_z)))[0]
+    assert roll_of(msg.q) == pytest.approx(math.copysign(math.radians(30.0), a_z), abs=1e-6)
+
+
+def test_level_flight_without_turning_is_wings_level() -> None:
+    msg = sent(make_profile(config("ardupilot")), step(accel=(0.5, 0.3, 0.0)))[0]
+    assert roll_of(msg.q) == pytest.approx(0.0, abs=1e-7)
+
+
+def test_quaternion_round_trips_euler_angles() -> None:
+    q = quaternion_from_euler(0.4, -0.2, 2.9)
+    assert sum(c * c for c in q) == pytest.approx(1.0)
+    assert (roll_of(list(q)), *pitch_yaw_of(list(q))) == pytest.approx((0.4, -0.2, 2.9))
+
+
+def commands(msgs: list[Any]) -> dict[int, Any]:
+    return {m.command: m for m in msgs if m.get_type() == "COMMAND_INT"}
+
+
+def test_ardupilot_speed_and_altitude_commands_carry_the_targets() -> None:
+    cfg = config("ardupilot", ardupilot={"speed_horizon_s": 2.0, "altitude_lead_s": 1.5})
+    s = step(accel=(0.4, 0.0, 0.0), speed=2.0, desired=(1.0, 2.0, -10.0), desired_vel=(2, 0, -0.5))
+    cmds = commands(sent(make_profile(cfg), s))
+    speed = cmds[43000]
+    assert (speed.param1, speed.param2, speed.param3) == pytest.approx((0.0, 2.0 + 0.4 * 2, 0.0))
+    assert (speed.target_system, speed.target_component) == (2, 1)
+    altitude = cmds[43001]
+    assert altitude.frame == mavlink.MAV_FRAME_GLOBAL
+    # 10 m above home, climbing at 0.5 m/s: 1.5 s ahead, AMSL
+    assert altitude.z == pytest.approx(HOME_ALT_M + 10.0 + 0.5 * 1.5, abs=1e-4)
+    assert altitude.param3 == 0.0  # a step (a slew from the current altitude barely climbs)
+
+
+def test_speed_targets_stay_within_the_airspeed_envelope() -> None:
+    cfg = config("ardupilot", ardupilot={"airspeed_max_m_s": 3.0, "airspeed_min_m_s": 1.0})
+    high = commands(sent(make_profile(cfg), step(accel=(5.0, 0.0, 0.0))))[43000]
+    low = commands(sent(make_profile(cfg), step(accel=(-5.0, 0.0, 0.0))))[43000]
+    assert (high.param2, low.param2) == (3.0, 1.0)
+    below_v_min = commands(sent(make_profile(config("ardupilot")), step(accel=(-5, 0, 0))))
+    assert below_v_min[43000].param2 == 0.5
+
+
+def test_without_a_reference_it_asks_for_cruise_speed_and_holds_its_height() -> None:
+    profile = make_profile(config("ardupilot"))
+    cmds = commands(sent(profile, step(accel=(2.0, 0.0, 0.0), desired=None)))
+    assert cmds[43000].param2 == pytest.approx(1.5)
+    assert cmds[43001].z == pytest.approx(HOME_ALT_M + 12.0)  # own height 12 m
+    later = step(t=1.5, desired=None, pos=(3.0, 4.0, -14.0))  # climbed 2 m since
+    assert 43001 not in commands(sent(profile, later))  # still holding 12 m
+    back = commands(sent(profile, step(t=2.0, pos=(3.0, 4.0, -14.0))))
+    assert back[43001].z == pytest.approx(HOME_ALT_M + 10.0 + 0.5)  # the slot's again
+    lost_again = commands(sent(profile, step(t=2.5, desired=None, pos=(3.0, 4.0, -14.0))))
+    assert lost_again[43001].z == pytest.approx(HOME_ALT_M + 14.0)  # held where it is now
+
+
+def run_steps(profile: Any, targets: list[float], dt: float = 0.01) -> list[tuple[float, Any]]:
+    """Steps with a speed target (through a_x); the speed commands sent, with their time."""
+    out = []
+    for k, v in enumerate(targets):
+        s = step(t=k * dt, accel=(v - 2.0, 0.0, 0.0), speed=2.0)
+        cmd = commands(sent(profile, s)).get(43000)
+        if cmd is not None:
+            out.append((k * dt, cmd))
+            profile.on_ack(mavlink.MAVLink_command_ack_message(43000, 0, 0, 0, 2, 191))
+    return out
+
+
+def test_commands_go_only_on_a_meaningful_change_and_at_most_at_10_hz() -> None:
+    profile = make_profile(config("ardupilot"))
+    # 0.4 s of a target creeping 1 mm a step (4 cm in all: inside the 5 cm deadband),
+    # then one that jumps by 0.5 m/s every step
+    targets = [3.0 + 0.001 * k for k in range(40)] + [4.0 + 0.5 * k for k in range(60)]
+    speeds = run_steps(profile, targets)
+    times = [round(t, 6) for t, _ in speeds]
+    assert times == [0.0, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]  # then 10 Hz, not 100
+    assert [c.param2 for _, c in speeds][:3] == pytest.approx([3.0, 4.0, 9.0])
+    steady = run_steps(make_profile(config("ardupilot")), [3.0] * 100)
+    assert len(steady) == 1  # nothing changes: sent once
+
+
+def test_no_commands_outside_guided_and_both_again_on_entering_it() -> None:
+    profile = make_profile(config("ardupilot"))
+    assert commands(sent(profile, step(t=0.0, in_mode=False))) == {}
+    assert set(commands(sent(profile, step(t=0.2)))) == {43000, 43001}
+    assert commands(sent(profile, step(t=0.4))) == {}  # unchanged
+    sent(profile, step(t=0.6, in_mode=False))
+    assert set(commands(sent(profile, step(t=0.8)))) == {43000, 43001}
+
+
+def ack(command: int, result: int) -> Any:
+    return mavlink.MAVLink_command_ack_message(command, result, 0, 0, 2, 191)
+
+
+def test_acks_are_counted_per_command_and_result() -> None:
+    profile = make_profile(config("ardupilot"))
+    assert isinstance(profile, ArduPlaneOutput)
+    sent(profile, step(t=0.0))
+    profile.on_ack(ack(43000, mavlink.MAV_RESULT_ACCEPTED))
+    profile.on_ack(ack(43001, mavlink.MAV_RESULT_DENIED))
+    profile.on_ack(ack(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED))  # not its own
+    # DENIED: the same target is not sent again; ACCEPTED neither
+    assert commands(sent(profile, step(t=0.2))) == {}
+    counters = profile.counters()
+    assert counters["guided_change_speed"] == {"accepted": 1, "sent": 1}
+    assert counters["guided_change_altitude"] == {"denied": 1, "sent": 1}
+    assert counters["attitude_targets_sent"] == 2
+
+
+def test_a_failed_or_unacknowledged_command_is_sent_again() -> None:
+    profile = make_profile(config("ardupilot"))
+    sent(profile, step(t=0.0))
+    profile.on_ack(ack(43000, mavlink.MAV_RESULT_FAILED))  # e.g. not in GUIDED yet
+    assert set(commands(sent(profile, step(t=0.1)))) == {43000}
+    profile.on_ack(ack(43000, mavlink.MAV_RESULT_ACCEPTED))
+    assert commands(sent(profile, step(t=0.9))) == {}
+    # the altitude command of t = 0 was never answered: after 1 s it counts, and goes again
+    assert set(commands(sent(profile, step(t=1.05)))) == {43001}
+    counters = profile.counters()
+    assert counters["guided_change_altitude"] == {"sent": 2, "unacknowledged": 1}
+    assert counters["guided_change_speed"] == {"accepted": 1, "failed": 1, "sent": 2}
+
+
+def test_guided_is_an_ardupilot_heartbeat_in_custom_mode_15() -> None:
+    def heartbeat(autopilot: int, custom: int) -> Any:
+        return mavlink.MAVLink_heartbeat_message(1, autopilot, 0, custom, 4, 3)
+
+    assert PLANE_GUIDED.reached(heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 15))
+    assert not PLANE_GUIDED.reached(heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 10))
+    assert not PLANE_GUIDED.reached(heartbeat(mavlink.MAV_AUTOPILOT_PX4, 15))
+    assert PLANE_GUIDED.set_mode_params == (1.0, 15.0, 0.0)
