@@ -52,9 +52,16 @@ MAV_CMD_SET_MESSAGE_INTERVAL for GLOBAL_POSITION_INT, then ATTITUDE, at the
 camera rate, each retried every ``REQUEST_RETRY_S`` until acknowledged (one
 at a time: COMMAND_ACK does not say which message it was for). A HEARTBEAT
 (MAV_TYPE_CAMERA) goes to every vehicle once a second, from the vehicle's
-system id and the camera component, as from a camera on board.
+system id and the camera component, as from a camera on board -- on the
+links that need it (``speak_first``: udpout) from the start, on the others
+only once the vehicle has spoken: this plant takes whatever arrives on a
+vehicle's link for its companion's first word, and must not start a
+lockstep flight before the companion itself is there. Only acknowledgements
+addressed to the camera component count (a companion may ask for intervals
+on the same link).
 
-Refused telemetry is counted by reason and dropped: an unknown system id,
+Refused telemetry (positions and attitudes; other messages from elsewhere are
+ignored) is counted by reason and dropped: an unknown system id,
 a known one on another link, another component than the autopilot, values
 out of range or not finite, no GPS fix (lat = lon = 0), a stamp older than
 the last one (a boot clock that jumps back by more than ``REBOOT_BACKWARDS_S``
@@ -185,8 +192,11 @@ class CameraBridge:
         links: dict[int, str],
         time_base: TimeBase = "shared",
         seed: int | None = None,
+        speak_first: frozenset[str] = frozenset(),
     ) -> None:
-        """``links``: each observed vehicle's system id -> the link it reports on."""
+        """``links``: each observed vehicle's system id -> the link it reports on;
+        ``speak_first``: the links whose vehicles get heartbeats before they are heard."""
+        self.speak_first = speak_first
         self.scenario = scenario
         self.camera = scenario.camera
         self.time_base: TimeBase = time_base
@@ -238,13 +248,16 @@ class CameraBridge:
             return
         track = self.tracks.get(msg.get_srcSystem())
         if track is None:
-            self.refused["unknown_sysid"] += 1
-            return
-        if track.link != link:
-            self.refused["wrong_link"] += 1
-            return
-        if msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
-            self.refused["not_autopilot"] += 1
+            reason = "unknown_sysid"
+        elif track.link != link:
+            reason = "wrong_link"
+        elif msg.get_srcComponent() != AUTOPILOT_COMPONENT_ID:
+            reason = "not_autopilot"
+        else:
+            reason = ""
+        if reason or track is None:
+            if msg_type in ("GLOBAL_POSITION_INT", "ATTITUDE"):
+                self.refused[reason] += 1
             return
         if not track.heard:
             track.heard = True
@@ -282,8 +295,14 @@ class CameraBridge:
             self.first_report_now_s = now_s
 
     def _ack(self, track: _Track, msg: MavMessage) -> None:
-        if int(msg.command) != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL or track.requested >= len(
-            _STREAMS
+        for_us = int(msg.target_system) in (0, track.sysid) and int(msg.target_component) in (
+            0,
+            CAMERA_COMPONENT_ID,
+        )  # not the companion's: it may ask for intervals on the same link
+        if (
+            not for_us
+            or int(msg.command) != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+            or track.requested >= len(_STREAMS)
         ):
             return
         if int(msg.result) == mavlink.MAV_RESULT_ACCEPTED:
@@ -309,7 +328,8 @@ class CameraBridge:
         if now_s >= self.next_heartbeat_now_s:
             self.next_heartbeat_now_s = now_s + HEARTBEAT_PERIOD_S
             for track in self.ordered:
-                self._to_vehicle(track, _heartbeat())
+                if track.heard or track.link in self.speak_first:
+                    self._to_vehicle(track, _heartbeat())
         for track in self.ordered:
             if (
                 track.heard

@@ -16,6 +16,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from formation import camera_cli
 from formation.config_loading import ConfigError
 from formation.parent_watch import ParentWatch
 from mavlink_dialect.config_base import Address
@@ -339,6 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--out", default="runs/bench", metavar="DIR")
     bench.set_defaults(func=cmd_bench)
+    camera_cli.add_parser(sub)
     return parser
 
 
