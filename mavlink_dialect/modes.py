@@ -70,3 +70,27 @@ class PlaneMode(enum.IntEnum):
     LOITER = 12
     TAKEOFF = 13
     GUIDED = 15
+
+
+_PLANE_GUIDED_FLAG = (
+    PlaneMode.CIRCLE,
+    PlaneMode.AUTO,
+    PlaneMode.RTL,
+    PlaneMode.LOITER,
+    PlaneMode.TAKEOFF,
+    PlaneMode.GUIDED,
+)
+
+
+def plane_base_mode(armed: bool, mode: PlaneMode) -> int:
+    """HEARTBEAT ``base_mode`` as ArduPlane sets it (GCS_MAVLink_Plane.cpp ``base_mode``,
+    with the default stick mixing): custom mode and manual input always, stabilise in every
+    mode but MANUAL, guided in the navigating modes; 217 armed in GUIDED."""
+    flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+    if mode != PlaneMode.MANUAL:
+        flags |= mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+    if mode in _PLANE_GUIDED_FLAG:
+        flags |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+    if armed:
+        flags |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return int(flags)

@@ -86,6 +86,22 @@ class ArduPlaneEmulation(Model):
     """AIRSPEED_MIN: GUIDED_CHANGE_SPEED below it is refused."""
     airspeed_max_m_s: float = Field(default=30.0, gt=0)
     """AIRSPEED_MAX: GUIDED_CHANGE_SPEED above it is refused."""
+    trim_throttle_pct: float = Field(default=45.0, ge=0, le=100)
+    """TRIM_THROTTLE (ArduPlane's default 45 %): a SET_ATTITUDE_TARGET thrust is applied
+    only when it is above 1, as a speed target of cruise * throttle / TRIM_THROTTLE."""
+    pitch_min_deg: float = Field(default=-25.0, gt=-90, lt=0)
+    """PTCH_LIM_MIN_DEG: a forced pitch is clamped to it."""
+    pitch_max_deg: float = Field(default=20.0, gt=0, lt=90)
+    """PTCH_LIM_MAX_DEG: a forced pitch is clamped to it."""
+    loiter_radius_m: float = Field(default=60.0, gt=0)
+    """WP_LOITER_RAD: the radius of LOITER, CIRCLE, RTL, AUTO and of GUIDED's waypoint
+    (clockwise, as a positive WP_LOITER_RAD)."""
+    nav_period_s: float = Field(default=4.0, gt=0)
+    """Like NAVL1_PERIOD (ArduPlane's default 17 s, for real aircraft; shorter here for
+    the paper's scale): the period of the loiter and heading controllers'
+    path-following law (``sitl_plant/inner_loop.py``)."""
+    nav_damping: float = Field(default=0.75, gt=0)
+    """NAVL1_DAMPING."""
 
     @model_validator(mode="after")
     def _airspeeds(self) -> ArduPlaneEmulation:

@@ -51,7 +51,7 @@ from mavlink_dialect.ports import (
     CAMERA_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
 )
-from mavlink_dialect.telemetry import attitude_fields, local_position_ned_fields, time_boot_ms
+from mavlink_dialect.telemetry import local_position_ned_fields, time_boot_ms
 from sitl_plant.camera import camera_frame
 from sitl_plant.config import PlantConfig
 from sitl_plant.dynamics import rk4_step
@@ -68,6 +68,12 @@ MSG_ID_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_CAMERA_RELATIVE_BEARING = mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
+LOCKSTEP_ANSWERS = (
+    MSG_ID_SET_POSITION_TARGET_LOCAL_NED,
+    mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+)
+"""What a lockstep companion answers a step with, stamped with its time_boot_ms: a
+setpoint (generic, px4) or an attitude target (ardupilot), whatever the vehicle makes of it."""
 TRUTH_COLUMNS = (
     "t_s",
     "sysid",
@@ -273,7 +279,7 @@ class PlantCore:
         arrived = self.arrival_codecs[index].decode(data).messages
         vehicle = self.vehicles[index]
         for msg in arrived:
-            if msg.get_msgId() == MSG_ID_SET_POSITION_TARGET_LOCAL_NED and vehicle.addressed(
+            if msg.get_msgId() in LOCKSTEP_ANSWERS and vehicle.addressed(
                 int(msg.target_system), int(msg.target_component)
             ):
                 self._answer(index, int(msg.time_boot_ms))
@@ -357,12 +363,16 @@ class PlantCore:
         msg_type = msg.get_type()
         targets = _targets(msg)
         for_autopilot = targets is not None and vehicle.addressed(*targets)
-        if msg_type == "SET_POSITION_TARGET_LOCAL_NED":
+        if msg_type in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET"):
             if not for_autopilot:
                 vehicle.refuse_wrong_target()
                 return
-            vehicle.take_setpoint(msg, self.time_s)
+            if msg_type == "SET_ATTITUDE_TARGET":
+                vehicle.take_attitude_target(msg, self.time_s)
+            else:
+                vehicle.take_setpoint(msg, self.time_s)
             self._answer(vehicle.index, int(msg.time_boot_ms))
+            self._drain_outbox(vehicle)
             return
         if for_autopilot:
             self._handle_for_autopilot(vehicle, msg, Link.COMPANION)
@@ -391,6 +401,12 @@ class PlantCore:
             vehicle.command(msg, link, self._kinematics[vehicle.index])
         elif msg_type == "SET_POSITION_TARGET_LOCAL_NED":
             vehicle.take_setpoint(msg, self.time_s)
+        elif msg_type == "SET_ATTITUDE_TARGET":
+            vehicle.take_attitude_target(msg, self.time_s)
+        elif msg_type == "SET_MODE" and vehicle.set_mode_message(
+            msg, link, self._kinematics[vehicle.index]
+        ):
+            pass
         elif not vehicle.service(msg, link, self._kinematics[vehicle.index]):
             self.counters[f"ignored_{msg_type.lower()}"] += 1
 
@@ -487,7 +503,7 @@ class PlantCore:
         frames = self._encoded(codec, messages)
         ms = k.time_boot_ms
         position = local_position_ned_fields(ms, k.pos_ned_m, k.speed_m_s, k.chi_rad, k.gamma_rad)
-        attitude = attitude_fields(ms, k.chi_rad, k.gamma_rad, k.chi_rate_rad_s, k.gamma_rate_rad_s)
+        attitude = vehicle.attitude_fields(k)
         frames.append(codec.encode_fields(MSG_ID_LOCAL_POSITION_NED, *position))
         frames.append(codec.encode_fields(MSG_ID_ATTITUDE, *attitude))
         self._send(Channel.LINK, vehicle.index, frames)

@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from mavlink_dialect.generated import formation as mavlink
-from mavlink_dialect.modes import MainMode
+from mavlink_dialect.modes import MainMode, PlaneMode
 
 SUPPORTED_MODES = (MainMode.POSCTL, MainMode.OFFBOARD)
 
@@ -27,7 +27,9 @@ SUPPORTED_MODES = (MainMode.POSCTL, MainMode.OFFBOARD)
 @dataclass(frozen=True, slots=True)
 class FlightState:
     armed: bool
-    mode: MainMode
+    mode: MainMode | PlaneMode
+    """A PX4 main mode (generic and px4 vehicles), or an ArduPlane mode (ardupilot ones,
+    whose mode changes are ``sitl_plant.ardupilot``'s; only the arming rows apply)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -10,8 +10,16 @@ ArduPilot and PX4 answer a refused set).
 |---|---|---|
 | COM_OF_LOSS_T | s | offboard setpoint-loss timeout, simulation time (PX4's name) |
 | FW_AIRSPD_TRIM | m/s | cruise speed of position mode and of the failsafe (PX4's name) |
+| FW_R_LIM | deg | ``px4`` only: bank limit of the emulated PX4 |
+| AIRSPEED_CRUISE | m/s | ``ardupilot`` only: cruise speed (ArduPlane's name) |
+| ROLL_LIMIT_DEG | deg | ``ardupilot`` only: bank limit |
+| AIRSPEED_MIN, AIRSPEED_MAX | m/s | ``ardupilot`` only: GUIDED_CHANGE_SPEED's envelope |
+| TRIM_THROTTLE | % | ``ardupilot`` only: a SET_ATTITUDE_TARGET thrust is applied only above 1 |
 | FORM_AX_MAX, FORM_AY_MAX, FORM_AZ_MAX | m/s^2 | input bounds of Eq. (2) |
 | SR_<STREAM> | Hz | rate of a telemetry stream on the ground-station link; 0 = off |
+
+A ``generic`` vehicle has exactly the rows without a kind; an ``ardupilot``
+one has no COM_OF_LOSS_T and calls FW_AIRSPD_TRIM AIRSPEED_CRUISE.
 """
 
 from __future__ import annotations
@@ -58,9 +66,26 @@ class VehicleParameters:
         on_change: Callable[[str, float], None] | None = None,
     ) -> None:
         a_x, a_y, a_z = vehicle.a_max_m_s2
-        initial: list[tuple[ParamSpec, float]] = [
-            (ParamSpec("COM_OF_LOSS_T", 0.01, 3600.0), vehicle.setpoint_timeout_s),
-            (ParamSpec("FW_AIRSPD_TRIM", 0.01, 1000.0), vehicle.cruise_speed_m_s),
+        self._timeout_s = vehicle.setpoint_timeout_s
+        plane = vehicle.autopilot == "ardupilot"
+        self._cruise_name = "AIRSPEED_CRUISE" if plane else "FW_AIRSPD_TRIM"
+        initial: list[tuple[ParamSpec, float]]
+        if plane:
+            initial = [
+                (ParamSpec("AIRSPEED_CRUISE", 0.01, 1000.0), vehicle.cruise_speed_m_s),
+                (ParamSpec("ROLL_LIMIT_DEG", 1.0, 89.0), vehicle.ardupilot.roll_limit_deg),
+                (ParamSpec("AIRSPEED_MIN", 0.01, 1000.0), vehicle.ardupilot.airspeed_min_m_s),
+                (ParamSpec("AIRSPEED_MAX", 0.01, 1000.0), vehicle.ardupilot.airspeed_max_m_s),
+                (ParamSpec("TRIM_THROTTLE", 0.0, 100.0), vehicle.ardupilot.trim_throttle_pct),
+            ]
+        else:
+            initial = [
+                (ParamSpec("COM_OF_LOSS_T", 0.01, 3600.0), vehicle.setpoint_timeout_s),
+                (ParamSpec("FW_AIRSPD_TRIM", 0.01, 1000.0), vehicle.cruise_speed_m_s),
+            ]
+        if vehicle.autopilot == "px4":
+            initial.append((ParamSpec("FW_R_LIM", 1.0, 89.0), vehicle.px4.roll_limit_deg))
+        initial += [
             (ParamSpec("FORM_AX_MAX", 0.01, 1000.0), a_x),
             (ParamSpec("FORM_AY_MAX", 0.01, 1000.0), a_y),
             (ParamSpec("FORM_AZ_MAX", 0.01, 1000.0), a_z),
@@ -99,11 +124,11 @@ class VehicleParameters:
 
     @property
     def setpoint_timeout_s(self) -> float:
-        return self.values["COM_OF_LOSS_T"]
+        return self.values.get("COM_OF_LOSS_T", self._timeout_s)
 
     @property
     def cruise_speed_m_s(self) -> float:
-        return self.values["FW_AIRSPD_TRIM"]
+        return self.values[self._cruise_name]
 
     @property
     def a_max_m_s2(self) -> tuple[float, float, float]:

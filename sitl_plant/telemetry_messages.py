@@ -14,9 +14,10 @@ from mavlink_dialect.codec import MavMessage
 from mavlink_dialect.config_base import HomeConfig
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.geodesy import ned_to_geodetic
-from mavlink_dialect.modes import base_mode, custom_mode
+from mavlink_dialect.modes import PlaneMode, base_mode, custom_mode, plane_base_mode
 from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY, AccelSetpoint
 from mavlink_dialect.telemetry import (
+    attitude_fields,
     attitude_message,
     local_position_ned_message,
     time_boot_ms,
@@ -79,20 +80,24 @@ def battery_voltage_v(time_s: float) -> float:
     return BATTERY_EMPTY_V + (BATTERY_FULL_V - BATTERY_EMPTY_V) * battery_fraction(time_s)
 
 
-def heartbeat(flight: FlightState, failsafe: bool) -> MavMessage:
+def heartbeat(
+    flight: FlightState, failsafe: bool, autopilot: int = mavlink.MAV_AUTOPILOT_GENERIC
+) -> MavMessage:
+    """A PX4-numbered mode (``MAV_AUTOPILOT_GENERIC`` or ``_PX4``), or an ArduPlane one
+    (``MAV_AUTOPILOT_ARDUPILOTMEGA``: custom_mode is the mode number)."""
     if failsafe:
         status = mavlink.MAV_STATE_CRITICAL
     elif flight.armed:
         status = mavlink.MAV_STATE_ACTIVE
     else:
         status = mavlink.MAV_STATE_STANDBY
+    mode = flight.mode
+    if isinstance(mode, PlaneMode):
+        modes = (plane_base_mode(flight.armed, mode), int(mode))
+    else:
+        modes = (base_mode(flight.armed, mode), custom_mode(mode))
     return mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_FIXED_WING,
-        mavlink.MAV_AUTOPILOT_GENERIC,
-        base_mode(flight.armed, flight.mode),
-        custom_mode(flight.mode),
-        status,
-        3,
+        mavlink.MAV_TYPE_FIXED_WING, autopilot, *modes, status, 3
     )
 
 
@@ -102,10 +107,25 @@ def local_position_ned(k: Kinematics) -> MavMessage:
     )
 
 
-def attitude(k: Kinematics) -> MavMessage:
-    return attitude_message(
+def attitude(k: Kinematics, roll_rad: float = 0.0, roll_rate_rad_s: float = 0.0) -> MavMessage:
+    """ATTITUDE of the velocity frame; an emulated autopilot's bank as roll (and its rate
+    added to rollspeed). Yaw and pitch stay the velocity's: the camera is roll-stabilised."""
+    if roll_rad == 0.0 and roll_rate_rad_s == 0.0:
+        return attitude_message(
+            k.time_boot_ms, k.chi_rad, k.gamma_rad, k.chi_rate_rad_s, k.gamma_rate_rad_s
+        )
+    return mavlink.MAVLink_attitude_message(*attitude_with_roll(k, roll_rad, roll_rate_rad_s))
+
+
+def attitude_with_roll(
+    k: Kinematics, roll_rad: float, roll_rate_rad_s: float
+) -> tuple[int, float, float, float, float, float, float]:
+    """ATTITUDE's fields in declared order with a bank angle: roll = the bank, rollspeed =
+    the velocity frame's p plus the bank's rate; pitch, yaw and the other rates unchanged."""
+    fields = attitude_fields(
         k.time_boot_ms, k.chi_rad, k.gamma_rad, k.chi_rate_rad_s, k.gamma_rate_rad_s
     )
+    return (fields[0], roll_rad, fields[2], fields[3], fields[4] + roll_rate_rad_s, *fields[5:])
 
 
 def sys_status(k: Kinematics) -> MavMessage:

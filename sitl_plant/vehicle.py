@@ -17,17 +17,25 @@ What it does:
   clipped to Eq. (2) (counted).
 * Commands (``COMMAND_LONG``, ``COMMAND_INT``) always get a ``COMMAND_ACK``.
 * The setpoint-loss failsafe runs on simulation time (see ``flight_modes``).
+
+That is the ``generic`` autopilot. An ``ardupilot`` or ``px4`` vehicle
+(``VehicleConfig.autopilot``) keeps the addressing, arming, services,
+streams and command acknowledgements here and hands what its autopilot does
+differently -- HEARTBEAT, modes, setpoints, attitude targets, commands,
+failsafes and the inner loop -- to ``sitl_plant.ardupilot`` or
+``sitl_plant.px4`` (``AUTOPILOT_IDS`` below). What such an autopilot ignores
+is counted in ``ignored``, by message and cause.
 """
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from mavlink_dialect.codec import MavMessage
 from mavlink_dialect.generated import formation as mavlink
-from mavlink_dialect.modes import MainMode
+from mavlink_dialect.modes import MainMode, PlaneMode
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID
 from mavlink_dialect.setpoint import (
     AccelSetpoint,
@@ -35,12 +43,15 @@ from mavlink_dialect.setpoint import (
     decode_accel_setpoint,
     ned_to_velocity_frame,
 )
-from sitl_plant import flight_modes, services, telemetry_messages
+from mavlink_dialect.telemetry import attitude_fields
+from sitl_plant import ardupilot, flight_modes, services, telemetry_messages
+from sitl_plant.ardupilot import ArduPlane
 from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.dynamics import clip_accel
 from sitl_plant.flight_modes import Conditions, Event, FlightState
 from sitl_plant.links import Link
 from sitl_plant.parameters import STREAM_PARAM, VehicleParameters
+from sitl_plant.px4 import Px4FixedWing
 from sitl_plant.streams import STREAM_NAMES, StreamSchedule
 from sitl_plant.telemetry_messages import Kinematics
 
@@ -55,6 +66,12 @@ EVERY_STEP_ON_COMPANION_LINK = ("local_position_ned", "attitude")
 """A companion controls at the step rate: these go every step on its link, whatever the rates."""
 
 Accel = tuple[float, float, float]
+AUTOPILOT_IDS = {
+    "generic": mavlink.MAV_AUTOPILOT_GENERIC,
+    "ardupilot": mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+    "px4": mavlink.MAV_AUTOPILOT_PX4,
+}
+"""HEARTBEAT ``autopilot`` of each kind (MAVProxy and QGroundControl read modes by it)."""
 
 
 @dataclass
@@ -67,6 +84,11 @@ class VehicleCounters:
     failsafe_intervals_s: list[list[float | None]] = field(default_factory=list)
     """[start, end] of each setpoint-loss failsafe in simulation time (end None: still on)."""
     lockstep_misses: int = 0
+    ignored: Counter[str] = field(default_factory=Counter)
+    """Messages and commands the emulated autopilot ignores, as ``message:cause``."""
+    attitude_targets_accepted: int = 0
+    attitude_target_expiries: Counter[str] = field(default_factory=Counter)
+    """ArduPlane: forced axes (roll, pitch, throttle) that timed out."""
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -77,6 +99,9 @@ class VehicleCounters:
             "failsafes": self.failsafes,
             "failsafe_intervals_s": [list(span) for span in self.failsafe_intervals_s],
             "lockstep_misses": self.lockstep_misses,
+            "ignored": dict(sorted(self.ignored.items())),
+            "attitude_targets_accepted": self.attitude_targets_accepted,
+            "attitude_target_expiries": dict(sorted(self.attitude_target_expiries.items())),
         }
 
 
@@ -92,16 +117,36 @@ class Vehicle:
         self.config = config
         self.sysid = config.sysid
         self.home = plant.home
-        self.flight = FlightState(
-            armed=plant.start.armed,
-            mode=MainMode.OFFBOARD if plant.start.mode == "offboard" else MainMode.POSCTL,
-        )
+        self.kind = config.autopilot
+        self.counters = VehicleCounters()
+        self.ardupilot: ArduPlane | None = None
+        self.px4: Px4FixedWing | None = None
+        mode: MainMode | PlaneMode
+        if self.kind == "ardupilot":
+            self.ardupilot = ArduPlane(
+                config.ardupilot,
+                plant.home.alt_m,
+                plant.dt_s,
+                self.counters.ignored,
+                self.counters.attitude_target_expiries,
+                self._say,
+            )
+            mode = ardupilot.BOOT_MODE[plant.start.mode]
+            x, y, z, v, chi, gamma = config.initial.state
+            boot = Kinematics(0.0, (x, y, z), v, chi, gamma, 0.0, 0.0)
+            self.ardupilot.enter(mode, boot, config.cruise_speed_m_s)
+        else:
+            mode = MainMode.OFFBOARD if plant.start.mode == "offboard" else MainMode.POSCTL
+            if self.kind == "px4":
+                self.px4 = Px4FixedWing(config.px4, plant.dt_s, self.counters.ignored)
+        self.heading_rad = config.initial.state[4]
+        """The course at the start of the last step (PX4 rotates BODY_NED setpoints by it)."""
+        self.flight = FlightState(armed=plant.start.armed, mode=mode)
         self.failsafe = False
         self.setpoint: AccelSetpoint | None = None
         self.setpoint_time_s: float | None = None
         self.offboard_since_s: float | None = 0.0 if self.flight.mode == MainMode.OFFBOARD else None
         """Entering offboard starts the setpoint-loss timer too (a vehicle may boot in it)."""
-        self.counters = VehicleCounters()
         self.streams = {
             Link.COMPANION: StreamSchedule(plant.telemetry.companion, plant.dt_s),
             Link.GCS: StreamSchedule(plant.telemetry.gcs, plant.dt_s),
@@ -131,6 +176,12 @@ class Vehicle:
 
     def take_setpoint(self, msg: MavMessage, now_s: float) -> bool:
         """Handle a SET_POSITION_TARGET_LOCAL_NED addressed to this vehicle."""
+        if self.ardupilot is not None:
+            taken = self.ardupilot.position_target(msg)
+            self.counters.setpoints_accepted += taken
+            return taken
+        if self.px4 is not None:
+            return self._take_path_setpoint(msg, now_s)
         decoded = decode_accel_setpoint(msg)
         if isinstance(decoded, SetpointRefusal):
             self.counters.setpoints_refused[decoded.value] += 1
@@ -140,6 +191,26 @@ class Vehicle:
         self.counters.setpoints_accepted += 1
         return True
 
+    def _take_path_setpoint(self, msg: MavMessage, now_s: float) -> bool:
+        assert self.px4 is not None
+        refusal = self.px4.position_target(msg, self.heading_rad)
+        if refusal in ("unsupported_frame", "not_finite"):
+            self.counters.setpoints_refused[refusal] += 1
+            return False
+        self.setpoint_time_s = now_s  # any setpoint keeps PX4's offboard signal alive
+        if refusal is None:
+            self.counters.setpoints_accepted += 1
+        return refusal is None
+
+    def take_attitude_target(self, msg: MavMessage, now_s: float) -> bool:
+        """Handle a SET_ATTITUDE_TARGET addressed to this vehicle (only ArduPlane takes it)."""
+        if self.ardupilot is None:
+            self.counters.ignored["set_attitude_target:unsupported"] += 1
+            return False
+        taken = self.ardupilot.attitude_target(msg, now_s)
+        self.counters.attitude_targets_accepted += taken
+        return taken
+
     def refuse_wrong_target(self) -> None:
         self.counters.setpoints_refused["wrong_target"] += 1
 
@@ -147,6 +218,8 @@ class Vehicle:
         """The paper's ``(a_x, a_y, a_z)`` applied over the next step, within Eq. (2)."""
         if not self.flight.armed:
             return (0.0, 0.0, 0.0)
+        if self.ardupilot is not None or self.px4 is not None:
+            return self._emulated_accel(k)
         if self.flight.mode == MainMode.OFFBOARD and self.setpoint is not None:
             ned = self.setpoint.to_ned(k.chi_rad, k.gamma_rad)
             wanted = ned_to_velocity_frame(*ned, k.chi_rad, k.gamma_rad)
@@ -154,6 +227,35 @@ class Vehicle:
             self.counters.setpoints_clipped += clipped
             return accel
         return self._hold_level(k)
+
+    def _emulated_accel(self, k: Kinematics) -> Accel:
+        cruise, v_min = self.params.cruise_speed_m_s, self.config.v_min_m_s
+        if self.ardupilot is not None:
+            wanted = self.ardupilot.wanted_accel(k, cruise, v_min)
+            in_control = self.ardupilot.guided
+        else:
+            assert self.px4 is not None
+            offboard = self.flight.mode == MainMode.OFFBOARD
+            wanted = self.px4.wanted_accel(k, offboard, cruise, v_min)
+            in_control = offboard and self.px4.setpoint is not None
+        accel, clipped = clip_accel(wanted, self.params.a_max_m_s2)
+        self.counters.setpoints_clipped += clipped and in_control
+        return accel
+
+    @property
+    def bank(self) -> tuple[float, float]:
+        """The emulated autopilot's bank angle and its rate (0 for the generic vehicle)."""
+        emulation = self.ardupilot or self.px4
+        if emulation is None:
+            return (0.0, 0.0)
+        return (emulation.bank.roll_rad, emulation.bank.roll_rate_rad_s)
+
+    def attitude_fields(self, k: Kinematics) -> tuple[int | float, ...]:
+        """ATTITUDE's fields of the state ``k`` with this vehicle's bank."""
+        if self.ardupilot is None and self.px4 is None:
+            ms = k.time_boot_ms
+            return attitude_fields(ms, k.chi_rad, k.gamma_rad, k.chi_rate_rad_s, k.gamma_rate_rad_s)
+        return telemetry_messages.attitude_with_roll(k, *self.bank)
 
     def _hold_level(self, k: Kinematics) -> Accel:
         guard = max(k.speed_m_s, self.config.v_min_m_s)
@@ -167,7 +269,12 @@ class Vehicle:
     # -- time -----------------------------------------------------------------
 
     def tick(self, k: Kinematics) -> None:
-        """Run the setpoint-loss failsafe at simulation time ``k.time_s``."""
+        """Run the setpoint-loss failsafe at simulation time ``k.time_s`` (ArduPlane: the
+        attitude-target expiry, the airspeed ramp and the altitude slew)."""
+        self.heading_rad = k.chi_rad
+        if self.ardupilot is not None:
+            self.ardupilot.tick(k)
+            return
         if self.flight.mode != MainMode.OFFBOARD:
             return
         last = max(self.setpoint_time_s or 0.0, self.offboard_since_s or 0.0)
@@ -190,8 +297,11 @@ class Vehicle:
         if self.flight.mode == MainMode.OFFBOARD and before != MainMode.OFFBOARD:
             self.offboard_since_s = k.time_s
         if text is not None:
-            self.outbox.append((None, telemetry_messages.statustext(severity, text)))
+            self._say(text, severity)
         return result
+
+    def _say(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        self.outbox.append((None, telemetry_messages.statustext(severity, text)))
 
     # -- services ---------------------------------------------------------------
 
@@ -204,6 +314,10 @@ class Vehicle:
         return services.handle(msg, self.params, k, reply, reply)
 
     def _param_changed(self, name: str, value: float) -> None:
+        if self.ardupilot is not None and name in ARDUPLANE_PARAMS:
+            setattr(self.ardupilot, ARDUPLANE_PARAMS[name], value)
+        if self.px4 is not None and name == "FW_R_LIM":
+            self.px4.roll_limit_deg = value
         for stream, param in STREAM_PARAM.items():
             if param == name:
                 self.streams[Link.GCS].set_rate_hz(stream, value)
@@ -214,7 +328,15 @@ class Vehicle:
         """Handle a COMMAND_LONG or COMMAND_INT addressed to this vehicle; always ACK."""
         cmd = int(msg.command)
         params = (msg.param1, msg.param2, msg.param3, msg.param4)
-        result, follow_up = self._command_result(cmd, params, link, k)
+        if self.ardupilot is not None and cmd in ardupilot.GUIDED_COMMANDS:
+            # COMMAND_LONG reaches them through ArduPilot's long-to-int conversion
+            long = msg.get_type() == "COMMAND_LONG"
+            frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT if long else int(msg.frame)
+            z = float(msg.param7 if long else msg.z)
+            result = self.ardupilot.command(cmd, (msg.param1, msg.param2, msg.param3), frame, z, k)
+            follow_up = None
+        else:
+            result, follow_up = self._command_result(cmd, params, link, k)
         self.counters.commands[f"{cmd}:{result}"] += 1
         ack = telemetry_messages.command_ack(
             cmd, result, msg.get_srcSystem(), msg.get_srcComponent()
@@ -243,6 +365,11 @@ class Vehicle:
                 forced = _whole(p2) == FORCE_DISARM_MAGIC
                 return self._event(Event.FORCE_DISARM if forced else Event.DISARM, k), None
             return int(mavlink.MAV_RESULT_DENIED), None
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE and self.ardupilot is not None:
+            return self._plane_mode(_whole(p1), _whole(p2), k), None
+        if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED and self.px4 is not None:
+            self.counters.ignored["do_change_speed:not_applied"] += 1
+            return accepted, None  # PX4 acknowledges it; offboard flies at trim
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
             event = flight_modes.event_for_mode(_whole(p2))
             custom = _whole(p1) > 0 and _whole(p1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -279,6 +406,25 @@ class Vehicle:
             return accepted, services.autopilot_version(self.sysid)
         return unsupported, None
 
+    def _plane_mode(self, base_mode: int, number: int, k: Kinematics) -> int:
+        assert self.ardupilot is not None
+        result = self.ardupilot.set_mode(max(base_mode, 0), number, k, self.params.cruise_speed_m_s)
+        self.flight = replace(self.flight, mode=self.ardupilot.mode)
+        return result
+
+    def set_mode_message(self, msg: MavMessage, link: Link, k: Kinematics) -> bool:
+        """SET_MODE: ArduPlane answers it with a COMMAND_ACK of command 11; False for the
+        other kinds (they ignore it)."""
+        if self.ardupilot is None:
+            return False
+        result = self._plane_mode(int(msg.base_mode), int(msg.custom_mode), k)
+        self.counters.commands[f"{mavlink.MAVLINK_MSG_ID_SET_MODE}:{result}"] += 1
+        ack = telemetry_messages.command_ack(
+            mavlink.MAVLINK_MSG_ID_SET_MODE, result, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        self.outbox.append((link, ack))
+        return True
+
     def requested_message(self, msg_id: int, k: Kinematics) -> MavMessage | None:
         """A message REQUEST_MESSAGE may ask for: AUTOPILOT_VERSION, or any stream."""
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
@@ -301,7 +447,7 @@ class Vehicle:
     def stream_message(self, name: str, k: Kinematics, boot_unix_us: int) -> MavMessage:
         tm = telemetry_messages
         if name == "heartbeat":
-            return tm.heartbeat(self.flight, self.failsafe)
+            return tm.heartbeat(self.flight, self.failsafe, AUTOPILOT_IDS[self.kind])
         if name == "sys_status":
             return tm.sys_status(k)
         if name == "global_position_int":
@@ -311,7 +457,7 @@ class Vehicle:
         if name == "local_position_ned":
             return tm.local_position_ned(k)
         if name == "attitude":
-            return tm.attitude(k)
+            return tm.attitude(k, *self.bank)
         if name == "vfr_hud":
             return tm.vfr_hud(k, self.home, 50 if self.flight.armed else 0)
         if name == "extended_sys_state":
@@ -325,6 +471,15 @@ class Vehicle:
         if name == "home_position":
             return tm.home_position(k, self.home)
         raise KeyError(name)
+
+
+ARDUPLANE_PARAMS = {
+    "ROLL_LIMIT_DEG": "roll_limit_deg",
+    "AIRSPEED_MIN": "airspeed_min_m_s",
+    "AIRSPEED_MAX": "airspeed_max_m_s",
+    "TRIM_THROTTLE": "trim_throttle_pct",
+}
+"""ArduPlane parameters and the emulation's attribute each sets."""
 
 
 def _whole(value: float) -> int:
