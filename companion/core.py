@@ -232,7 +232,10 @@ class CompanionCore:
         clocked = self.own.latest is None or not self.lockstep or self._telemetry_stale(now_s)
         if clocked and now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
-            self.outgoing.append(self.link.encode(_heartbeat()))
+            frames = [_heartbeat()]
+            if self.own.latest is None:  # the stream it needs, before the first step
+                frames += self.engagement.before_telemetry()
+            self.outgoing.append(b"".join(map(self.link.encode, frames)))
         if self.lockstep or self.own.latest is None:
             return
         if self._last_control_now_s is None or now_s >= self._control_due_s() - 1e-6:

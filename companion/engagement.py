@@ -19,8 +19,10 @@ A companion that needs a telemetry stream the autopilot does not send by
 default (GLOBAL_POSITION_INT for ``own_state_source: global``) asks for it
 with ``MAV_CMD_SET_MESSAGE_INTERVAL``, retried the same way until ACCEPTED,
 whether or not it engages. Before any telemetry there is no vehicle time to
-retry on: then each autopilot HEARTBEAT (1 Hz) carries the retry
-(``before_telemetry``).
+retry on: then the companion's own heartbeats and the autopilot's (1 Hz
+each) carry the retry (``before_telemetry``) -- the first one goes with the
+companion's first HEARTBEAT, so that a lockstep plant sends the stream from
+its first step on.
 """
 
 from __future__ import annotations

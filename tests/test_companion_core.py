@@ -419,6 +419,9 @@ def test_a_px4_heartbeat_does_not_show_guided() -> None:
 def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int() -> None:
     core = CompanionCore(follower(own_state_source="global"))
     ap = Autopilot(core)
+    core.handle_timer(0.0)  # its first HEARTBEAT carries the request
+    assert [m.get_type() for m in ap.collect()] == ["HEARTBEAT", "COMMAND_LONG"]
+    ap.sent.clear()
     hello = ap.link.encode(ap.heartbeat())
     for now in (0.0, 1.0):  # before telemetry: each heartbeat carries the request
         core.receive_link(hello, now)
@@ -451,3 +454,20 @@ def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int()
         ap.telemetry(k * DT)
     assert len([m for m in ap.of_type("COMMAND_LONG") if m.param1 == 33.0]) == 5
     assert core.engagement.stream_granted
+
+
+def test_ardupilot_reengages_guided_after_a_failsafe_when_asked_to() -> None:
+    config = follower(autopilot="ardupilot", engagement={"reengage_after_failsafe": True})
+    ap = Autopilot(CompanionCore(config))
+    ap.plane_mode = PlaneMode.GUIDED
+    for k in range(10):
+        ap.telemetry(k * DT, heartbeat=k == 0)
+    assert ap.of_type("COMMAND_LONG") == []
+    ap.plane_mode = PlaneMode.RTL
+    failsafe = ap.heartbeat()
+    failsafe.system_status = mavlink.MAV_STATE_CRITICAL
+    ap.core.receive_link(ap.link.encode(failsafe), 0.1)
+    ap.telemetry(0.11)
+    (request,) = ap.of_type("COMMAND_LONG")
+    assert (request.command, request.param2) == (mavlink.MAV_CMD_DO_SET_MODE, 15.0)
+    assert ap.core.counters_dict()["reengagements"] == 1
