@@ -38,7 +38,12 @@ Time bases:
   its state is interpolated, or extrapolated from its last report (position
   by velocity, angles by ATTITUDE's body rates), at the image time
   ``now - latency_s`` on its own clock, and each observer's packets are
-  stamped on its own ``time_boot_ms`` clock.
+  stamped on its own ``time_boot_ms`` clock. One-way reports cannot tell a
+  clock offset from a transport delay: the offset holds the fastest
+  report's delay, so each vehicle is taken that much before ``now -
+  latency_s`` (its stamp says so, and the companion pairs it with its own
+  telemetry of that stamp); vehicles on links of different delays are
+  taken at instants that far apart (loopback: well under a millisecond).
 
 Awaited vehicles: those heard from (both messages) whose last report
 arrived within ``stale_s`` of the runner's clock; a silent one is left out
@@ -73,7 +78,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -470,7 +475,7 @@ class CameraBridge:
 
     # -- records ------------------------------------------------------------------
 
-    def stats(self) -> dict[str, object]:
+    def stats(self) -> dict[str, Any]:
         vehicles = {}
         for t in self.ordered:
             vehicles[str(t.sysid)] = {

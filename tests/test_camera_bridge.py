@@ -9,11 +9,13 @@ from typing import Any
 import pytest
 
 from companion.core import CompanionCore
-from formation.camera_bridge import CameraBridge, ToCompanion, ToVehicle
+from formation.camera_bridge import REQUEST_RETRY_S, CameraBridge, ToCompanion, ToVehicle
 from formation.scenario import Scenario, companion_config, load_scenario, plant_config
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.config_base import Address
-from mavlink_dialect.ports import CAMERA_COMPONENT_ID
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.geodesy import ned_to_geodetic
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID
 from sitl_plant.core import Channel, PlantCore
 from tests.support.scenarios import scenario_dict
 
@@ -141,7 +143,6 @@ def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(tmp_path: Pat
     stats = bridge.stats()
     assert stats["frames"] == 301
     detections = stats["detections"]
-    assert isinstance(detections, dict)
     assert detections["dropped"] > 0 and detections["outside_fov"] > 0
     assert counts_of(formation.plant.counters_dict()) == {
         k: detections[k] for k in ("detected", "outside_fov", "outside_range", "dropped")
@@ -161,3 +162,245 @@ def test_another_seed_gives_other_noise(tmp_path: Path) -> None:
     formation.run(20)
     with pytest.raises(AssertionError):
         assert_frames_match(formation.plant_frames, formation.bridge_frames, 0.02, 0.016)
+
+
+# -- synthetic telemetry ----------------------------------------------------------------
+
+LINK_A, LINK_B = "udp:127.0.0.1:1", "tcp:127.0.0.1:2"
+
+
+def report(
+    sysid: int,
+    time_s: float,
+    pos_ned_m: tuple[float, float, float],
+    vel_ned_m_s: tuple[float, float, float] = (1.0, 0.0, 0.0),
+    yaw_rad: float = 0.0,
+    component: int = AUTOPILOT_COMPONENT_ID,
+    home: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
+) -> bytes:
+    """GLOBAL_POSITION_INT and ATTITUDE of one vehicle at one boot time, as it sends them."""
+    codec = MavCodec(sysid, component)
+    lat, lon, alt = ned_to_geodetic(pos_ned_m, *home)
+    ms = round(time_s * 1000)
+    gpi = mavlink.MAVLink_global_position_int_message(
+        ms,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000),
+        round(-pos_ned_m[2] * 1000),
+        *(round(v * 100) for v in vel_ned_m_s),
+        0,
+    )
+    att = mavlink.MAVLink_attitude_message(ms, 0.0, 0.0, yaw_rad, 0.0, 0.0, 0.0)
+    return codec.encode(gpi) + codec.encode(att)
+
+
+def ack(sysid: int, result: int, target_component: int = CAMERA_COMPONENT_ID) -> bytes:
+    msg = mavlink.MAVLink_command_ack_message(
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, result, 0, 0, sysid, target_component
+    )
+    return MavCodec(sysid, AUTOPILOT_COMPONENT_ID).encode(msg)
+
+
+def quiet_scenario(tmp_path: Path, **camera: Any) -> Scenario:
+    """Case 1's four UAVs with a noiseless camera."""
+    settings = {"range_sigma_m": 0.0, "angle_sigma_rad": 0.0, **camera}
+    return scenario(tmp_path, camera=settings)
+
+
+def packets(bridge: CameraBridge) -> list[MavMessage]:
+    return [
+        m
+        for out in bridge.take_outgoing()
+        if isinstance(out, ToCompanion)
+        for m in bearings(out.data)
+    ]
+
+
+def fly_line(bridge: CameraBridge, links: dict[int, str], t_s: float, now_s: float) -> None:
+    """Each UAV i at (2 i + t, 0, 0), 1 m/s north, reported at boot time ``t_s``."""
+    for sysid, link in links.items():
+        bridge.receive(link, report(sysid, t_s, (2.0 * sysid + t_s, 0.0, 0.0)), now_s)
+
+
+def test_a_frame_waits_for_every_vehicle_to_report_its_delivery_time(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path)
+    links = {1: LINK_A, 2: LINK_A, 3: LINK_B, 4: LINK_B}
+    bridge = CameraBridge(s, links)
+    fly_line(bridge, links, 0.0, 0.0)
+    first = packets(bridge)
+    assert {m.time_usec for m in first} == {0} and len(first) == 12
+    for sysid in (1, 2, 3):
+        bridge.receive(links[sysid], report(sysid, 0.01, (2.0 * sysid + 0.01, 0, 0)), 0.001)
+        assert packets(bridge) == []
+    bridge.receive(LINK_B, report(4, 0.01, (8.01, 0.0, 0.0)), 0.001)
+    frame = packets(bridge)
+    assert {m.time_usec for m in frame} == {6000}  # delivered at 0.01 s, 0.004 s latency
+    assert {m.frame_id for m in frame} == {1}
+    seen = {(m.observer_sysid, m.detected_sysid): m for m in frame}
+    assert seen[(1, 2)].range_m == pytest.approx(2.0, abs=0.011)
+    assert seen[(2, 1)].azimuth_rad == pytest.approx(math.pi, abs=0.01)
+    assert {m.get_srcSystem() for m in frame} == {1, 2, 3, 4}
+
+
+@pytest.mark.parametrize(("rate_hz", "steps"), [(25.0, [0, 4, 8, 12]), (30.0, [0, 4, 7, 10])])
+def test_frames_come_at_the_plants_frame_steps(
+    tmp_path: Path, rate_hz: float, steps: list[int]
+) -> None:
+    s = quiet_scenario(tmp_path, rate_hz=rate_hz, latency_s=0.0)
+    links = dict.fromkeys((1, 2, 3, 4), LINK_A)
+    bridge = CameraBridge(s, links)
+    stamps = []
+    for k in range(13):
+        fly_line(bridge, links, k * 0.01, k * 0.001)
+        stamps += sorted({m.time_usec for m in packets(bridge)})
+    assert stamps == [k * 10000 for k in steps]
+
+
+def test_vehicles_on_one_link_are_told_apart_by_system_id(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path)
+    bridge = CameraBridge(s, {1: LINK_A, 2: LINK_A, 3: LINK_B, 4: LINK_B})
+    one_datagram = b"".join(report(i, 0.0, (2.0 * i, 0.0, 0.0)) for i in (1, 2))
+    bridge.receive(LINK_A, one_datagram, 0.0)
+    bridge.receive(LINK_A, report(3, 0.0, (6.0, 0.0, 0.0)), 0.0)  # 3 is on LINK_B
+    bridge.receive(LINK_B, report(3, 0.0, (6.0, 0.0, 0.0)), 0.0)
+    bridge.receive(LINK_B, report(4, 0.0, (8.0, 0.0, 0.0)), 0.0)
+    stats = bridge.stats()
+    assert stats["telemetry_refused"] == {"wrong_link": 2}
+    frame = packets(bridge)
+    pairs = {(m.observer_sysid, m.detected_sysid): m.range_m for m in frame}
+    assert pairs[(1, 3)] == pytest.approx(4.0, abs=0.011)
+    assert pairs[(4, 2)] == pytest.approx(4.0, abs=0.011)
+
+
+def test_refused_telemetry_is_counted_by_reason_and_dropped(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path)
+    bridge = CameraBridge(s, {1: LINK_A, 2: LINK_A})
+    bridge.receive(LINK_A, report(9, 0.0, (0.0, 0.0, 0.0)), 0.0)
+    bridge.receive(LINK_A, report(1, 0.0, (0.0, 0.0, 0.0), component=191), 0.0)
+    codec = MavCodec(1, AUTOPILOT_COMPONENT_ID)
+    no_fix = mavlink.MAVLink_global_position_int_message(0, 0, 0, 0, 0, 0, 0, 0, 0)
+    nan = mavlink.MAVLink_attitude_message(0, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0)
+    tilted = mavlink.MAVLink_attitude_message(0, 0.0, 2.0, 0.0, 0.0, 0.0, 0.0)
+    bridge.receive(LINK_A, codec.encode(no_fix) + codec.encode(nan) + codec.encode(tilted), 0.0)
+    bridge.receive(LINK_A, report(1, 0.5, (0.0, 0.0, 0.0)), 0.0)
+    bridge.receive(LINK_A, report(1, 0.5, (0.0, 0.0, 0.0)), 0.0)
+    bridge.receive(LINK_A, report(1, 0.2, (0.0, 0.0, 0.0)), 0.0)
+    bridge.receive(LINK_A, b"\xfd\x09garbage", 0.0)
+    stats = bridge.stats()
+    assert stats["telemetry_refused"] == {
+        "unknown_sysid": 2,
+        "not_autopilot": 2,
+        "no_fix": 1,
+        "not_finite": 1,
+        "out_of_range": 1,
+        "duplicate": 2,
+        "out_of_order": 2,
+    }
+    vehicles = stats["vehicles"]
+    assert vehicles["1"]["last_position_time_boot_ms"] == 500
+    counters = stats["counters"]
+    assert sum(n for k, n in counters.items() if k.startswith("decode_error_"))
+    # A boot clock far back is a reboot: the history starts again.
+    bridge.receive(LINK_A, report(1, 3.0, (0.0, 0.0, 0.0)), 5.0)
+    bridge.receive(LINK_A, report(1, 0.1, (0.0, 0.0, 0.0)), 5.0)
+    assert bridge.stats()["counters"]["vehicle_clock_resets"] == 1
+
+
+def sent_commands(bridge: CameraBridge) -> list[MavMessage]:
+    out = []
+    for item in bridge.take_outgoing():
+        assert isinstance(item, ToVehicle)
+        out += [m for m in bearings(item.data) if m.get_type() == "COMMAND_LONG"]
+    return out
+
+
+def test_streams_are_asked_for_at_the_camera_rate_until_acknowledged(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path, rate_hz=50.0)
+    bridge = CameraBridge(s, {1: LINK_A})
+    bridge.handle_timer(0.0)
+    assert sent_commands(bridge) == []  # nothing before the vehicle speaks on a udp link
+    bridge.receive(LINK_A, report(1, 0.0, (0.0, 0.0, 0.0)), 0.1)
+    bridge.handle_timer(0.1)
+    (first,) = sent_commands(bridge)
+    assert (first.command, first.param1, first.param2) == (
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+        20000.0,
+    )
+    assert (first.target_system, first.target_component) == (1, AUTOPILOT_COMPONENT_ID)
+    assert first.get_srcComponent() == CAMERA_COMPONENT_ID
+    bridge.handle_timer(0.2)
+    assert sent_commands(bridge) == []
+    bridge.handle_timer(0.1 + REQUEST_RETRY_S)
+    assert [m.param1 for m in sent_commands(bridge)] == [first.param1]  # retried
+    bridge.receive(LINK_A, ack(1, mavlink.MAV_RESULT_ACCEPTED, target_component=191), 0.7)
+    bridge.handle_timer(0.7)
+    assert sent_commands(bridge) == []  # the companion's ACK, not ours
+    bridge.receive(LINK_A, ack(1, mavlink.MAV_RESULT_ACCEPTED), 0.8)
+    bridge.handle_timer(0.8)
+    assert [m.param1 for m in sent_commands(bridge)] == [mavlink.MAVLINK_MSG_ID_ATTITUDE]
+    bridge.receive(LINK_A, ack(1, mavlink.MAV_RESULT_DENIED), 0.9)
+    bridge.handle_timer(5.0)
+    assert sent_commands(bridge) == []
+    counters = bridge.stats()["counters"]
+    assert counters["intervals_accepted"] == 1
+    assert counters["intervals_refused_result_2"] == 1
+
+
+def test_heartbeats_go_first_only_where_the_link_needs_it(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path)
+    bridge = CameraBridge(
+        s, {1: LINK_A, 2: "udpout:127.0.0.1:3"}, speak_first=frozenset({"udpout:127.0.0.1:3"})
+    )
+    bridge.handle_timer(0.0)
+    out = bridge.take_outgoing()
+    assert [(o.link, o.sysid) for o in out if isinstance(o, ToVehicle)] == [
+        ("udpout:127.0.0.1:3", 2)
+    ]
+    (heartbeat,) = bearings(out[0].data)
+    assert heartbeat.type == mavlink.MAV_TYPE_CAMERA
+    assert heartbeat.get_srcComponent() == CAMERA_COMPONENT_ID
+
+
+def test_a_silent_vehicle_is_left_out_and_the_others_go_on(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path)
+    links = dict.fromkeys((1, 2, 3), LINK_A)
+    bridge = CameraBridge(s, links)
+    fly_line(bridge, links, 0.0, 0.0)
+    assert len(packets(bridge)) == 6
+    for k in range(1, 5):
+        for sysid in (1, 2):
+            bridge.receive(LINK_A, report(sysid, k * 0.01, (2.0 * sysid, 0, 0)), 0.5 * k)
+    # UAV 3 is silent from 0 s: awaited until STALE_S, then left out.
+    frames = packets(bridge)
+    assert {(m.observer_sysid, m.detected_sysid) for m in frames} == {(1, 2), (2, 1)}
+    detections = bridge.stats()["detections"]
+    assert detections["not_reporting"] > 0
+
+
+def test_wall_time_base_stamps_each_observer_on_its_own_clock(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path, latency_s=0.0, rate_hz=10.0)
+    links = {1: LINK_A, 2: LINK_B}
+    bridge = CameraBridge(s, links, time_base="wall")
+    boot_s = {1: 100.0, 2: 250.0}  # each boot clock reads now - boot
+    delay_s = 0.01  # the fastest report travels this long (jitter on top)
+    for k in range(20):
+        now = 300.0 + 0.05 * k
+        for sysid in (1, 2):
+            sent = now - delay_s - (0.02 if k % 3 else 0.0)
+            t_vehicle = sent - boot_s[sysid]
+            north = 10.0 * sysid + sent  # 1 m/s north on the common clock
+            bridge.receive(links[sysid], report(sysid, t_vehicle, (north, 0.0, 0.0)), now)
+        bridge.handle_timer(now)
+    frames = packets(bridge)
+    assert frames
+    for m in frames:
+        # The offset holds the fastest report's delay: the frame describes the world that
+        # much before its due time on the runner's 10 Hz grid, and says so.
+        due_now_s = m.time_usec / 1e6 + boot_s[m.observer_sysid] + delay_s
+        assert due_now_s * 10 == pytest.approx(round(due_now_s * 10), abs=1e-3)
+        assert m.range_m == pytest.approx(10.0, abs=0.02)  # both extrapolated to one instant
+    offsets = {k: v["clock_offset_s"] for k, v in bridge.stats()["vehicles"].items()}
+    assert offsets["1"] == pytest.approx(boot_s[1] + delay_s, abs=1e-3)
+    assert offsets["2"] == pytest.approx(boot_s[2] + delay_s, abs=1e-3)
