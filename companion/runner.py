@@ -1,8 +1,10 @@
 """The companion process: the only companion code that touches sockets, signals and clocks.
 
-It sends to the autopilot's link address from an ephemeral port (MAVLink's
-``udpout``: the autopilot answers where it was sent from), listens for camera
-packets on its camera address, and runs until SIGINT or SIGTERM. At exit it
+It talks to its autopilot over the link its settings name (``link_transport``:
+by default ``udpout`` to the autopilot's link address, from an ephemeral port,
+as the autopilot answers where it was sent from; or ``udp:``, ``tcp:``),
+listens for camera packets on its camera address, and runs until SIGINT or
+SIGTERM. At exit it
 writes its counters and latency figures as JSON (``--stats``):
 ``camera_to_setpoint_us`` is the time from a reference camera packet's
 arrival to the departure of the setpoint computed with it,
@@ -43,6 +45,13 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.core import CompanionCore
+from companion.link_transport import (
+    LinkOpenError,
+    LinkTransport,
+    LinkUrlError,
+    link_url,
+    open_link,
+)
 
 MAX_DATAGRAM = 65535
 STOP_CHECK_PERIOD_S = 1.0
@@ -163,11 +172,11 @@ class CompanionRunner:
         """Asked at least once a second with the clock: True stops the companion."""
         self.camera: CameraSocket | None = None
         self.core = CompanionCore(config, solve_clock=time.perf_counter)
-        net = config.network
         try:
-            self.autopilot = (socket.gethostbyname(net.autopilot.host), net.autopilot.port)
-        except OSError as exc:
-            raise CompanionStartError(f"cannot resolve host {net.autopilot.host!r}: {exc}") from exc
+            self.url = link_url(config.network)
+        except LinkUrlError as exc:
+            raise CompanionStartError(f"network.link: {exc}") from exc
+        self.link: LinkTransport | None = None
         self.latency_us: array[int] = array("q")
         self.solve_us: array[int] = array("q")
         self.core_us: array[int] = array("q")
@@ -180,11 +189,10 @@ class CompanionRunner:
 
     def run(self) -> int:
         net = self.config.network
-        link = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         wake_r, wake_w = socket.socketpair()
         try:
-            for sock in (link, camera, wake_r, wake_w):
+            for sock in (camera, wake_r, wake_w):
                 sock.setblocking(False)
             try:
                 camera.bind((net.camera_listen.host, net.camera_listen.port))
@@ -193,19 +201,24 @@ class CompanionRunner:
                     f"cannot bind udp {net.camera_listen.host}:{net.camera_listen.port}: "
                     f"{exc.strerror}"
                 ) from exc
-            link.bind(("0.0.0.0", 0))
+            try:
+                self.link = open_link(self.url, time.monotonic())
+            except LinkOpenError as exc:
+                raise CompanionStartError(str(exc)) from exc
             self.camera = CameraSocket(camera)
             with _stop_on_signals(wake_w) as signals:
-                self._loop(link, self.camera, wake_r, signals)
+                self._loop(self.link, self.camera, wake_r, signals)
             return 0
         finally:
             self._write_stats()
-            for sock in (link, camera, wake_r, wake_w):
+            if self.link is not None:
+                self.link.close()
+            for sock in (camera, wake_r, wake_w):
                 sock.close()
 
     def _loop(
         self,
-        link: socket.socket,
+        link: LinkTransport,
         camera: CameraSocket,
         wake: socket.socket,
         signals: list[int],
@@ -215,15 +228,28 @@ class CompanionRunner:
         # In lockstep the plant sends a step's camera frame before its telemetry, so
         # waking for the telemetry alone, and reading the camera socket then, is
         # enough -- and halves the wake-ups per step.
-        watched = (link, wake) if self.config.lockstep else (camera.sock, link, wake)
+        watched = (wake,) if self.config.lockstep else (camera.sock, wake)
         for sock in watched:
             poller.register(sock, select.POLLIN)
-        camera_fd, link_fd = camera.sock.fileno(), link.fileno()
+        camera_fd, link_fd = camera.sock.fileno(), -1
+        registered: tuple[int, int] | None = None
         clock = time.monotonic
         while not signals:
             now = clock()
             if self.stop_check is not None and self.stop_check(now):
                 return
+            wanted = link.poll_registration()  # a TCP link's socket comes and goes
+            if wanted != registered:
+                if registered is not None:
+                    poller.unregister(registered[0])
+                if wanted is not None:
+                    poller.register(*wanted)
+                registered = wanted
+                link_fd = -1 if wanted is None else wanted[0]
+            link_due = link.next_timer_s()
+            if link_due is not None and link_due <= now:
+                link.handle_timer(now)
+                continue
             due = core.next_timer_s()
             if due is not None and due <= now:
                 started = time.perf_counter_ns()
@@ -231,6 +257,8 @@ class CompanionRunner:
                 self._core_ns += time.perf_counter_ns() - started
                 self._send(link, None)
                 continue
+            if link_due is not None:
+                due = link_due if due is None else min(due, link_due)
             if self.stop_check is not None:
                 due = min(due, now + STOP_CHECK_PERIOD_S) if due is not None else now + 1.0
             timeout_ms = None if due is None else max(0.0, (due - now) * 1000.0)
@@ -240,9 +268,8 @@ class CompanionRunner:
                 camera_in_ns = self._drain_camera(camera)
                 self._send(link, camera_in_ns)
             while link_fd in ready:
-                try:
-                    data = link.recv(MAX_DATAGRAM)
-                except BlockingIOError:
+                data = link.receive(clock())
+                if data is None:
                     break
                 # Camera first, before every telemetry datagram: in lockstep the plant
                 # sends a step's frame before its telemetry, and the next step's pair
@@ -268,14 +295,13 @@ class CompanionRunner:
                 arrived = arrival_ns
         return arrived
 
-    def _send(self, link: socket.socket, camera_in_ns: int | None) -> None:
+    def _send(self, link: LinkTransport, camera_in_ns: int | None) -> None:
         started = time.perf_counter_ns()
         outgoing = self.core.take_outgoing()
         self._core_ns += time.perf_counter_ns() - started
+        now = time.monotonic() if outgoing else 0.0
         for datagram in outgoing:
-            try:
-                link.sendto(datagram, self.autopilot)
-            except OSError:
+            if not link.send(datagram, now):
                 self.send_errors += 1
         if self.core.setpoints_sent != self._setpoints_seen:
             self._setpoints_seen = self.core.setpoints_sent
@@ -301,6 +327,7 @@ class CompanionRunner:
             "camera_latency_discarded": self.latency_discarded,
             "solve_time_us": _percentiles(self.solve_us),
             "core_time_us": _percentiles(self.core_us),
+            "link": self.link.stats() if self.link is not None else {"url": str(self.url)},
         }
         self.stats_path.parent.mkdir(parents=True, exist_ok=True)
         self.stats_path.write_text(json.dumps(stats, indent=2) + "\n")

@@ -12,14 +12,14 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 from pydantic import ValidationError
 
 from formation import camera_cli
 from formation.config_loading import ConfigError
 from formation.parent_watch import ParentWatch
-from mavlink_dialect.config_base import Address
+from mavlink_dialect.config_base import Address, AutopilotKind
 
 EXIT_CONFIG = 2
 EXIT_INTERRUPTED = 130
@@ -120,8 +120,20 @@ def cmd_companion(args: argparse.Namespace) -> int:
 
 
 def _network_overrides(config: Any, args: argparse.Namespace) -> Any:
+    from companion.link_transport import LinkUrlError, parse_link_url
+
     network = config.network
     autopilot, camera = network.autopilot, network.camera_listen
+    udpout = args.plant_host is not None or args.plant_port is not None
+    if args.link is not None and udpout:
+        raise ConfigError("--link and --plant-host/--plant-port exclude each other")
+    link = network.link if args.link is None and not udpout else args.link
+    try:
+        if link is not None:
+            parse_link_url(link)
+    except LinkUrlError as exc:
+        where = "--link" if args.link is not None else f"{args.config}: network.link"
+        raise ConfigError(f"{where}: {exc}") from None
     try:  # built anew, not copied: the flags' values are validated like the file's
         autopilot = Address(
             host=args.plant_host if args.plant_host is not None else autopilot.host,
@@ -134,10 +146,14 @@ def _network_overrides(config: Any, args: argparse.Namespace) -> Any:
         problem = exc.errors()[0]["msg"]
         raise ConfigError(f"--plant-host/--plant-port/--camera-port: {problem}") from None
     updates: dict[str, Any] = {
-        "network": network.model_copy(update={"autopilot": autopilot, "camera_listen": camera})
+        "network": network.model_copy(
+            update={"autopilot": autopilot, "camera_listen": camera, "link": link}
+        )
     }
     if args.config is not None and args.lockstep_flag is not None:
         updates["lockstep"] = args.lockstep_flag
+    if args.autopilot is not None:
+        updates["autopilot"] = args.autopilot
     return config.model_copy(update=updates)
 
 
@@ -271,8 +287,28 @@ def build_parser() -> argparse.ArgumentParser:
     clock = companion.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="lockstep_flag", action="store_const", const=True)
     clock.add_argument("--realtime", dest="lockstep_flag", action="store_const", const=False)
-    companion.add_argument("--plant-host", help="override the autopilot's host")
-    companion.add_argument("--plant-port", type=int, help="override the autopilot's link port")
+    companion.add_argument(
+        "--link",
+        metavar="URL",
+        help="the autopilot's MAVLink link: udpout:HOST:PORT (send there, take the replies; "
+        "the default, to the settings' autopilot address), udp:HOST:PORT (listen there, "
+        "answer the last sender, e.g. PX4 SITL's 14540 + instance) or tcp:HOST:PORT "
+        "(connect, reconnect when it drops, e.g. ArduPilot SITL's 5760 + 10 * instance)",
+    )
+    companion.add_argument(
+        "--plant-host", help="override the autopilot's host (its udpout link; not with --link)"
+    )
+    companion.add_argument(
+        "--plant-port",
+        type=int,
+        help="override the autopilot's link port (its udpout link; not with --link)",
+    )
+    companion.add_argument(
+        "--autopilot",
+        choices=get_args(AutopilotKind),
+        help="the autopilot flown, overriding the settings': what the companion sends and "
+        "how it engages",
+    )
     companion.add_argument("--camera-port", type=int, help="override the camera listen port")
     companion.add_argument(
         "--stats", metavar="FILE", help="write counters and latencies here at exit"

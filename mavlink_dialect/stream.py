@@ -124,6 +124,15 @@ class FrameSplitter:
             return start
         return end
 
+    def discard_pending(self) -> int:
+        """Drop the bytes of an incomplete frame (its stream has ended); how many."""
+        dropped = len(self._buffer)
+        if dropped:
+            self.discarded_bytes += dropped
+            self.discards += 1
+            self._buffer.clear()
+        return dropped
+
     def counters(self) -> dict[str, int]:
         return {
             "frames": self.frames,

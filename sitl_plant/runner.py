@@ -1,7 +1,8 @@
 """The plant process: the only code of the plant that touches sockets, signals and clocks.
 
-It binds one UDP socket per vehicle (its companion link), sends camera
-streams from one more, and optionally talks to a ground station
+It binds one UDP socket per vehicle (its companion link), serves that link
+on TCP too for the vehicles with ``tcp`` set (``tcp_link``), sends camera
+streams from one more UDP socket, and optionally talks to a ground station
 (``udpout``: it sends to the station and takes its replies on the same
 socket). It waits for the expected companions, then steps the core in
 lockstep or in real time until the scenario's duration or SIGINT/SIGTERM,
@@ -36,6 +37,7 @@ from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import Channel, PlantCore
 from sitl_plant.records import RunRecords
+from sitl_plant.tcp_link import TcpLinkError, TcpLinks
 
 MAX_DATAGRAM = 65535
 PROGRESS_PERIOD_S = 0.5
@@ -138,6 +140,7 @@ class PlantRunner:
         """Restarted companions not heard in time: no longer waited for."""
         self._dead_peers: dict[int, tuple[str, int] | None] = {}
         """Where each dead companion sent from: a restarted one sends from elsewhere."""
+        self.tcp: TcpLinks | None = None
 
     def run(self) -> int:
         sockets = _Sockets(
@@ -152,6 +155,10 @@ class PlantRunner:
         try:
             for vehicle in self.config.vehicles:
                 sockets.links.append(_udp_socket(vehicle.link))
+            try:
+                self.tcp = TcpLinks(self.config.vehicles)
+            except TcpLinkError as exc:
+                raise PlantStartError(str(exc)) from exc
             records = RunRecords(self.out_dir)
             with _stop_on_signals(wake_w) as signals:
                 return self._loop(sockets, wake_r, records, signals)
@@ -159,6 +166,8 @@ class PlantRunner:
             if records is not None:
                 records.close(self.core, {"runner": self._summary()})
             sockets.close()
+            if self.tcp is not None:
+                self.tcp.close()
             wake_r.close()
             wake_w.close()
 
@@ -181,6 +190,9 @@ class PlantRunner:
             poller.register(sockets.gcs, select.POLLIN)
             fds[sockets.gcs.fileno()] = ("gcs", 0, sockets.gcs)
         poller.register(wake, select.POLLIN)
+        tcp = self.tcp
+        assert tcp is not None
+        tcp.attach(poller)
         if self.control_fd is not None:
             os.set_blocking(self.control_fd, False)
             poller.register(self.control_fd, select.POLLIN)
@@ -192,6 +204,9 @@ class PlantRunner:
                 if fd == self.control_fd:
                     if not self._read_control():
                         poller.unregister(fd)  # the supervisor is gone: its pipe is closed
+                    continue
+                if tcp.handles(fd):
+                    tcp.on_ready(fd, core.receive_link)
                     continue
                 if entry is None:
                     with contextlib.suppress(BlockingIOError):
@@ -321,7 +336,7 @@ class PlantRunner:
             print(f"plant: control line {' '.join(words)!r} ignored: {exc}", file=sys.stderr)
             return
         self.core.companion_died(index, delay)
-        self._dead_peers[index] = self.peers[index]
+        self._mute_dead(index)
         self._given_up.discard(index)
         if self.progress is not None:
             t = self.core.time_s
@@ -331,11 +346,17 @@ class PlantRunner:
         for event in self.core.take_process_events():
             self._given_up.discard(event.index)
             if event.kind == "companion_kill":
-                self._dead_peers[event.index] = self.peers[event.index]
+                self._mute_dead(event.index)
             if self.progress is not None:
                 sysid = self.config.vehicles[event.index].sysid
                 t = event.step * self.config.dt_s
                 print(f"event {event.kind} uav={sysid} t={t:.3f}", file=self.progress, flush=True)
+
+    def _mute_dead(self, index: int) -> None:
+        """What a dead companion still sends, until its SIGKILL lands, is not the new one's."""
+        self._dead_peers[index] = self.peers[index]
+        if self.tcp is not None:
+            self.tcp.companion_died(index)
 
     # -- sockets ------------------------------------------------------------------
 
@@ -362,6 +383,8 @@ class PlantRunner:
         for datagram in self.core.take_outgoing():
             try:
                 if datagram.channel is Channel.LINK:
+                    if self.tcp is not None:
+                        self.tcp.send(datagram.index, datagram.data)
                     peer = self.peers[datagram.index]
                     if peer is not None:
                         sockets.links[datagram.index].sendto(datagram.data, peer)
@@ -386,6 +409,8 @@ class PlantRunner:
             "real_time_factor": sim / wall if wall > 0 else None,
             **self.counters,
         }
+        if self.tcp is not None and self.tcp.endpoints:
+            summary["tcp"] = self.tcp.stats()
         pacer = getattr(self, "pacer", None)
         if pacer is not None and not self.lockstep:
             summary["late_steps"] = pacer.late_steps

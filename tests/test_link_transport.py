@@ -1,0 +1,468 @@
+"""MAVLink over URLs: the companion's ``udpout:``/``udp:``/``tcp:`` links and the plant's
+TCP endpoints, in one process on loopback sockets and as real processes."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import re
+import select
+import socket
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from companion.config import CompanionNetwork
+from companion.link_transport import (
+    LinkOpenError,
+    LinkUrl,
+    LinkUrlError,
+    TcpLink,
+    UdpListenLink,
+    link_url,
+    parse_link_url,
+)
+from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.stream import FrameSplitter
+from sitl_plant.config import VehicleConfig
+from sitl_plant.tcp_link import TcpLinkError, TcpLinks
+from tests.support.ports import free_udp_block
+from tests.support.processes import FORMATION, started, wait_until
+from tests.support.scenarios import scenario_dict, write_scenario
+
+
+def free_tcp_block(count: int) -> int:
+    """First of ``count`` consecutive ports free for UDP and TCP on 127.0.0.1 right now."""
+    for _ in range(50):
+        base = free_udp_block(count)
+        socks = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(count)]
+        try:
+            for port, sock in enumerate(socks, start=base):
+                sock.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        else:
+            return base
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError(f"no block of {count} free TCP ports")
+
+
+def heartbeat_frames(count: int, sysid: int = 1) -> list[bytes]:
+    codec = MavCodec(sysid, 1)
+    return [
+        codec.encode(mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 0, 3)) for _ in range(count)
+    ]
+
+
+# -- URLs ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("text", "url"),
+    [
+        ("udpout:127.0.0.1:14540", LinkUrl("udpout", "127.0.0.1", 14540)),
+        ("udp:0.0.0.0:14540", LinkUrl("udp", "0.0.0.0", 14540)),
+        ("udpin:0.0.0.0:14541", LinkUrl("udp", "0.0.0.0", 14541)),
+        ("tcp:localhost:5760", LinkUrl("tcp", "localhost", 5760)),
+    ],
+)
+def test_link_urls_parse(text: str, url: LinkUrl) -> None:
+    assert parse_link_url(text) == url
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ("serial:/dev/ttyUSB0:57600", "expected udpout:HOST:PORT, udp:HOST:PORT or tcp:HOST:PORT"),
+        ("127.0.0.1:5760", "expected udpout:HOST:PORT"),
+        ("tcp:127.0.0.1", "has no HOST:PORT"),
+        ("tcp::5760", "has no HOST:PORT"),
+        ("tcp:127.0.0.1:0", "port '0' of 'tcp:127.0.0.1:0' is not a number within 1..65535"),
+        ("udp:127.0.0.1:70000", "is not a number within 1..65535"),
+        ("tcp:127.0.0.1:http", "is not a number within 1..65535"),
+    ],
+)
+def test_a_bad_link_url_is_one_line(text: str, problem: str) -> None:
+    with pytest.raises(LinkUrlError) as error:
+        parse_link_url(text)
+    assert problem in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_without_a_link_url_the_companion_sends_to_its_autopilot_address() -> None:
+    assert link_url(CompanionNetwork()) == LinkUrl("udpout", "127.0.0.1", 14540)
+    assert link_url(CompanionNetwork(link="tcp:10.0.0.2:5770")) == LinkUrl("tcp", "10.0.0.2", 5770)
+
+
+# -- the companion's TCP link, driven by hand -----------------------------------------
+
+
+def pump(link: TcpLink, now_s: float, timeout_s: float = 2.0) -> bytes | None:
+    """Wait for the link's socket, then receive once (as the runner's loop does)."""
+    registration = link.poll_registration()
+    assert registration is not None
+    poller = select.poll()
+    poller.register(*registration)
+    assert poller.poll(timeout_s * 1000), "the link's socket never became ready"
+    return link.receive(now_s)
+
+
+@pytest.fixture
+def server() -> Iterator[socket.socket]:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(4)
+    sock.settimeout(5)
+    yield sock
+    sock.close()
+
+
+def test_a_tcp_link_hands_whole_frames_to_the_core_and_reconnects_after_a_drop(
+    server: socket.socket,
+) -> None:
+    log: list[str] = []
+    url = LinkUrl("tcp", "127.0.0.1", server.getsockname()[1])
+    link = TcpLink(url, 0.0, log.append)
+    try:
+        conn, _ = server.accept()
+        assert pump(link, 0.0) is None and link.connected  # the connection attempt ended
+        first, second, third = heartbeat_frames(3)
+        conn.sendall(first[:5])
+        assert pump(link, 0.1) is None  # half a frame: nothing for the core yet
+        conn.sendall(first[5:] + second)
+        assert pump(link, 0.2) == first + second  # one read, one datagram
+        conn.sendall(b"garbage" + third)
+        assert pump(link, 0.3) == third
+        assert link.stats()["stream_discarded_bytes"] == 7
+        assert link.send(b"setpoint", 0.3)
+        assert conn.recv(100) == b"setpoint"
+        conn.close()
+        assert pump(link, 1.0) is None
+        assert not link.connected
+        assert link.counters["disconnects"] == 1
+        assert link.next_timer_s() == pytest.approx(1.0 + 0.1)
+        assert log == [
+            f"link {url}: connection closed by the autopilot; reconnecting with back-off"
+        ]
+        assert link.send(b"lost", 1.05)  # not an error: counted
+        assert link.counters["unsent_disconnected"] == 1
+        link.handle_timer(1.1)
+        again, _ = server.accept()
+        assert pump(link, 1.2) is None and link.connected
+        assert link.counters["connects"] == 2
+        assert log[-1] == f"link {url} connected again"
+        again.sendall(first)
+        assert pump(link, 1.3) == first
+        again.close()
+    finally:
+        link.close()
+
+
+def test_a_refused_tcp_link_is_retried_with_growing_back_off_and_logged_once() -> None:
+    port = free_tcp_block(1)
+    log: list[str] = []
+    link = TcpLink(LinkUrl("tcp", "127.0.0.1", port), 0.0, log.append)
+    try:
+        now = 0.0
+        retries = []
+        for _ in range(7):
+            if link.poll_registration() is not None:
+                pump(link, now)  # refusal reported when the attempt ends
+            due = link.next_timer_s()
+            assert due is not None
+            retries.append(round(due - now, 6))
+            now = due
+            link.handle_timer(now)
+        assert retries == [0.1, 0.2, 0.4, 0.8, 1.6, 2.0, 2.0]
+        assert link.counters["connect_failures"] >= 6
+        assert len(log) == 1 and "connect failed (Connection refused)" in log[0]
+    finally:
+        link.close()
+
+
+def test_udp_listen_mode_answers_whoever_sent_last() -> None:
+    port = free_udp_block(1)
+    link = UdpListenLink(LinkUrl("udp", "127.0.0.1", port))
+    peers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    try:
+        assert link.send(b"nobody yet", 0.0)
+        assert link.counters["unsent_no_peer"] == 1
+        for k, peer in enumerate(peers):
+            peer.settimeout(5)
+            peer.sendto(b"hello %d" % k, ("127.0.0.1", port))
+            wanted = b"hello %d" % k
+            wait_until(lambda w=wanted: link.receive(0.0) == w, 5, f"peer {k}'s datagram")
+            assert link.send(b"answer %d" % k, 0.0)
+            assert peer.recv(100) == b"answer %d" % k
+        assert link.counters["peer_changes"] == 2
+        with pytest.raises(LinkOpenError, match=f"cannot bind udp 127.0.0.1:{port}: "):
+            UdpListenLink(LinkUrl("udp", "127.0.0.1", port))
+    finally:
+        link.close()
+        for peer in peers:
+            peer.close()
+
+
+# -- the plant's TCP endpoints, driven by hand ----------------------------------------
+
+
+def vehicle(tcp_port: int) -> VehicleConfig:
+    return VehicleConfig.model_validate(
+        {
+            "sysid": 1,
+            "initial": {"pos_ned_m": [0, 0, 0]},
+            "link": {"host": "127.0.0.1", "port": 1},
+            "camera_to": {"host": "127.0.0.1", "port": 2},
+            "tcp": {"host": "127.0.0.1", "port": tcp_port},
+        }
+    )
+
+
+class Delivered:
+    """``PlantCore.receive_link`` as a recorder: every chunk counts as one valid message."""
+
+    def __init__(self) -> None:
+        self.chunks: list[tuple[int, bytes]] = []
+
+    def __call__(self, index: int, data: bytes) -> int:
+        self.chunks.append((index, data))
+        return 1
+
+
+def serve(links: TcpLinks, poller: select.poll, delivered: Delivered, rounds: int = 5) -> None:
+    for _ in range(rounds):
+        for fd, _ in poller.poll(50):
+            assert links.handles(fd)
+            links.on_ready(fd, delivered)
+
+
+def test_the_plant_serves_several_tcp_clients_and_drops_the_one_that_does_not_read() -> None:
+    port = free_tcp_block(1)
+    links = TcpLinks([vehicle(port)])
+    poller = select.poll()
+    links.attach(poller)
+    delivered = Delivered()
+    reader = socket.create_connection(("127.0.0.1", port))
+    sleeper = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sleeper.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    sleeper.connect(("127.0.0.1", port))
+    try:
+        serve(links, poller, delivered)
+        assert links.stats()["1"]["clients_connected"] == 2
+        frame = heartbeat_frames(1)[0]
+        reader.sendall(frame[:6])
+        serve(links, poller, delivered)
+        assert delivered.chunks == []
+        reader.sendall(frame[6:] + b"\x00" * 9)
+        serve(links, poller, delivered)
+        assert delivered.chunks == [(0, frame)]
+        reader.setblocking(False)
+        received = 0
+        datagram = bytes(1000)
+        for _ in range(20000):  # until the client that never reads is found out
+            links.send(0, datagram)
+            while True:
+                try:
+                    received += len(reader.recv(1 << 16))
+                except BlockingIOError:
+                    break
+            if links.stats()["1"]["clients_connected"] == 1:
+                break
+        stats = links.stats()["1"]
+        assert stats["clients_dropped_not_reading"] == 1
+        assert stats["clients_connected"] == 1
+        assert stats["stream_discarded_bytes"] == 9
+        links.send(0, b"still here")
+        reader.setblocking(True)
+        reader.settimeout(5)
+        tail = b""
+        while not tail.endswith(b"still here"):
+            tail += reader.recv(1 << 16)
+        links.companion_died(0)  # the reader was the last to send: muted from now on
+        reader.sendall(frame)
+        serve(links, poller, delivered)
+        assert len(delivered.chunks) == 1
+        assert links.stats()["1"]["bytes_from_dead_companions"] == len(frame)
+        reader.close()
+        serve(links, poller, delivered)
+        assert links.stats()["1"]["clients_disconnected"] == 1
+        assert links.stats()["1"]["clients_connected"] == 0
+    finally:
+        reader.close()
+        sleeper.close()
+        links.close()
+
+
+def test_a_tcp_port_in_use_is_one_line() -> None:
+    port = free_tcp_block(1)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    taken.bind(("127.0.0.1", port))
+    taken.listen(1)
+    try:
+        with pytest.raises(TcpLinkError, match=f"^cannot listen on tcp 127.0.0.1:{port}: "):
+            TcpLinks([vehicle(port)])
+    finally:
+        taken.close()
+
+
+# -- processes ----------------------------------------------------------------------
+
+DURATION_S = 12.0
+
+
+def truth_rows(run: Path) -> list[dict[str, str]]:
+    with open(run / "truth.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def fly(tmp: Path, path: Path, name: str, tcp: dict[int, int], mid_run: Any = None) -> Path:
+    """The plant and case 1's four companions in lockstep; those in ``tcp`` (sysid: port)
+    on ``--link tcp:``. ``mid_run()`` runs once the plant reports progress."""
+    out = tmp / name
+    plant_args = [*FORMATION, "plant", "--scenario", str(path), "--out", str(out), "--progress"]
+    with contextlib.ExitStack() as stack:
+        plant = stack.enter_context(started(plant_args, tmp, f"{name}-plant"))
+        companions = []
+        for sysid in (1, 2, 3, 4):
+            args = [*FORMATION, "companion", "--scenario", str(path), "--uav", str(sysid)]
+            args += ["--stats", str(out / f"companion-{sysid}.json")]
+            if sysid in tcp:
+                args += ["--link", f"tcp:127.0.0.1:{tcp[sysid]}"]
+            companions.append(stack.enter_context(started(args, tmp, f"{name}-c{sysid}")))
+        if mid_run is not None:
+            wait_until(lambda: "progress t=" in plant.output(), 60, "the run's progress")
+            mid_run()
+        assert plant.wait(120) == 0, plant.output()
+        for companion in companions:
+            companion.stop()  # writes its stats
+            assert "Traceback" not in companion.output(), companion.output()
+    return out
+
+
+@pytest.mark.processes
+def test_a_companion_flies_over_tcp_exactly_as_over_udp(tmp_path: Path) -> None:
+    tcp_base = free_tcp_block(4)
+    data = scenario_dict(
+        "case1",
+        duration_s=DURATION_S,
+        network={"serve_tcp": "all", "tcp_base_port": tcp_base, "tcp_port_step": 1},
+    )
+    path = write_scenario(tmp_path, data)
+    port_of_2 = tcp_base + 1
+    seen: dict[str, Any] = {}
+    garbage = bytes(range(0x80)) * 8  # no 0xFD/0xFE: every byte is garbage
+
+    def visitors() -> None:
+        """A tool that connects, reads some telemetry and leaves; one that sends garbage."""
+        codec, splitter = MavCodec(255, 190), FrameSplitter()
+        with socket.create_connection(("127.0.0.1", port_of_2), timeout=10) as tool:
+            while "stamp_ms" not in seen:
+                for msg in codec.decode(splitter.feed(tool.recv(4096))).messages:
+                    if msg.get_type() == "LOCAL_POSITION_NED" and msg.get_srcSystem() == 2:
+                        seen["stamp_ms"] = msg.time_boot_ms
+        with socket.create_connection(("127.0.0.1", port_of_2), timeout=10) as noisy:
+            noisy.sendall(garbage)
+
+    over_tcp = fly(tmp_path, path, "tcp", {2: port_of_2}, visitors)
+    over_udp = fly(tmp_path, path, "udp", {})
+
+    # In lockstep nothing of the transport reaches the flight: the same bytes.
+    assert (over_tcp / "truth.csv").read_bytes() == (over_udp / "truth.csv").read_bytes()
+    assert 0 < seen["stamp_ms"] < (DURATION_S - 1.0) * 1000  # the visitors came mid-run
+    counters = json.loads((over_tcp / "counters.json").read_text())
+    steps = round(DURATION_S / data["dt_s"])
+    assert counters["vehicles"]["2"]["setpoints_accepted"] == steps
+    assert counters["vehicles"]["2"]["lockstep_misses"] == 0
+    served = counters["runner"]["tcp"]["2"]
+    assert served["port"] == port_of_2
+    assert served["clients_accepted"] == 3  # the companion and both visitors
+    assert served["clients_disconnected"] >= 2
+    assert served["stream_discarded_bytes"] == len(garbage)
+    assert counters["runner"]["tcp"]["1"]["clients_accepted"] == 0  # UAV 1 flew over UDP
+    link = json.loads((over_tcp / "companion-2.json").read_text())["link"]
+    assert link["url"] == f"tcp:127.0.0.1:{port_of_2}"
+    assert link["connects"] >= 1
+    assert link["stream_discarded_bytes"] == 0
+
+    # ... and UAV 2 converged on its slot beside the leader (offset -2, 2, 0).
+    last = {row["sysid"]: row for row in truth_rows(over_tcp)[-4:]}
+    leader = [float(last["1"][k]) for k in ("x_m", "y_m", "z_m")]
+    follower = [float(last["2"][k]) for k in ("x_m", "y_m", "z_m")]
+    slot = [leader[0] - 2, leader[1] + 2, leader[2]]
+    assert math.dist(follower, slot) < data["metrics"]["settle_threshold_m"]
+
+
+@pytest.mark.processes
+def test_a_companion_in_udp_listen_mode_answers_an_autopilot_that_sends_first(
+    tmp_path: Path,
+) -> None:
+    from tests.support.mavlink_client import connected, wait_for
+    from tests.test_companion_process import leader_config
+
+    port = free_udp_block(2)
+    config = tmp_path / "companion.yaml"
+    settings = leader_config(port, port + 1)
+    settings["network"]["link"] = f"udp:127.0.0.1:{port}"  # instead of the autopilot address
+    config.write_text(yaml.safe_dump(settings))
+    stats = tmp_path / "stats.json"
+    args = [*FORMATION, "companion", "--config", str(config), "--stats", str(stats)]
+    with (
+        connected(f"udpout:127.0.0.1:{port}", 1, 1) as autopilot,
+        started(args, tmp_path, "c") as c,
+    ):
+
+        def step(k: int) -> None:
+            autopilot.mav.local_position_ned_send(10 * k, 0.01 * k, 0.0, -10.0, 1.0, 0.0, 0.0)
+            autopilot.mav.attitude_send(10 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+        def answered() -> Any:  # the companion may still be starting: say it again
+            step(0)
+            return autopilot.recv_match(type="SET_POSITION_TARGET_LOCAL_NED", timeout=0.2)
+
+        stamps = [wait_until(answered, 60, "the first setpoint").time_boot_ms]
+        for k in range(1, 10):
+            step(k)
+            stamps.append(wait_for(autopilot, "SET_POSITION_TARGET_LOCAL_NED", 10).time_boot_ms)
+        assert stamps == [10 * k for k in range(10)]
+        c.stop()
+    counters = json.loads(stats.read_text())
+    assert counters["setpoints_sent"] == 10
+    assert counters["link"]["url"] == f"udp:127.0.0.1:{port}"
+    assert counters["link"]["peer_changes"] == 1
+
+
+def one_line_failure(args: list[str]) -> str:
+    result = subprocess.run(args, capture_output=True, text=True, timeout=60, check=False)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr
+    return result.stderr
+
+
+@pytest.mark.processes
+def test_bad_links_and_taken_tcp_ports_are_one_line_errors(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1"))
+    companion = [*FORMATION, "companion", "--scenario", str(path), "--uav", "2"]
+    bad = one_line_failure([*companion, "--link", "tcp:127.0.0.1:99999"])
+    assert re.fullmatch(r"formation companion: --link: port '99999' .* 1\.\.65535\n", bad)
+    both = one_line_failure([*companion, "--link", "tcp:127.0.0.1:5760", "--plant-port", "1"])
+    assert "--link and --plant-host/--plant-port exclude each other" in both
+    port = free_tcp_block(1)
+    data = scenario_dict("case1")
+    data["vehicles"][0]["tcp_port"] = port
+    path = write_scenario(tmp_path, data, "taken.yaml")
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken:
+        taken.bind(("127.0.0.1", port))
+        taken.listen(1)
+        failure = one_line_failure(
+            [*FORMATION, "plant", "--scenario", str(path), "--out", str(tmp_path / "p")]
+        )
+    assert f"cannot listen on tcp 127.0.0.1:{port}: Address already in use" in failure
