@@ -45,6 +45,15 @@ Time bases:
   telemetry of that stamp); vehicles on links of different delays are
   taken at instants that far apart (loopback: well under a millisecond).
 
+Against this project's plant in lockstep (its own camera off): the plant
+sends a step's telemetry to the companions and to this camera at once, so
+the frame of a step reaches a companion after that step's telemetry, not
+before it as the plant's own camera's does; the companion keeps it until
+telemetry covers its image time and uses it at the next step (one step
+more of latency). Whether a frame comes before or after the companion's
+answer to the next step depends on the scheduler: such runs are close to,
+not byte for byte, the plant-camera run (tests/test_camera_process.py).
+
 Awaited vehicles: those heard from (both messages) whose last report
 arrived within ``stale_s`` of the runner's clock; a silent one is left out
 of the frames -- neither seen nor seeing -- until it reports again, so one

@@ -17,7 +17,8 @@ bridge tells the vehicles on it apart by system id:
 Camera packets go from one unbound UDP socket to each companion's camera
 address. SIGINT and SIGTERM stop it; ``--stats FILE`` gets the bridge's
 counters and the runner's (packets sent, send errors by errno, per link what
-arrived and TCP connections) as JSON, once a second and at the end.
+arrived, TCP connections and what each stream's splitter discarded) as
+JSON, once a second and at the end.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import os
 import selectors
 import signal
 import socket
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -84,6 +86,8 @@ class _Link:
         self.sock: socket.socket | None = None
         self.peers: list[tuple[str, int]] = []
         self.splitter = FrameSplitter()
+        self.stream_totals: Counter[str] = Counter()
+        """The splitter counters of the connections before this one."""
         self.pending = b""
         self.connecting = False
         self.retry_at_s = 0.0
@@ -95,10 +99,20 @@ class _Link:
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
         if self.url.kind == "udp":
-            sock.bind(self.destination)
+            try:
+                sock.bind(self.destination)
+            except OSError:
+                sock.close()
+                raise
         else:
             self.peers = [self.destination]
         self.sock = sock
+
+    def stream_counters(self) -> dict[str, int]:
+        """What the TCP stream's splitters have handed out and discarded, all connections."""
+        totals = Counter(self.stream_totals)
+        totals.update(self.splitter.counters())
+        return dict(totals)
 
     def tick(self, now_s: float, selector: selectors.BaseSelector) -> None:
         """TCP: connect when due; finish a connection in progress."""
@@ -108,7 +122,10 @@ class _Link:
             sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            code = sock.connect_ex(self.destination)
+            try:
+                code = sock.connect_ex(self.destination)
+            except OSError as exc:  # a host name that does not resolve
+                code = exc.errno or errno.EHOSTUNREACH
             if code not in (0, errno.EINPROGRESS):
                 sock.close()
                 self._tcp_failed(now_s, code)
@@ -147,7 +164,8 @@ class _Link:
                 selector.unregister(self.sock)
             self.sock.close()
         self.sock, self.pending, self.connecting = None, b"", False
-        self.splitter = FrameSplitter()
+        self.stream_totals.update(self.splitter.counters())
+        self.splitter = FrameSplitter()  # a frame cut by the close is no frame
         self.retry_at_s = now_s + TCP_RETRY_S
 
     def read(self, now_s: float, selector: selectors.BaseSelector) -> list[bytes]:
@@ -228,6 +246,7 @@ class CameraRunner:
         self.counters: Counter[str] = Counter()
         self.links = {url.text: _Link(url, self.counters) for url in links}
         self.stop = False
+        self.opened = False
 
     def _stop(self, _signum: int, _frame: FrameType | None) -> None:
         self.stop = True
@@ -235,6 +254,22 @@ class CameraRunner:
     def run(self) -> int:
         selector = selectors.DefaultSelector()
         camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._open(selector)
+            signal.signal(signal.SIGINT, self._stop)
+            signal.signal(signal.SIGTERM, self._stop)
+            self._loop(selector, camera)
+        finally:
+            if self.opened:
+                self._write_stats()
+            camera.close()
+            for link in self.links.values():
+                if link.sock is not None:
+                    link.sock.close()
+            selector.close()
+        return 0
+
+    def _open(self, selector: selectors.BaseSelector) -> None:
         for link in self.links.values():
             try:
                 link.open()
@@ -242,39 +277,31 @@ class CameraRunner:
                 raise CameraStartError(f"{link.url.text}: {exc.strerror or exc}") from None
             if link.sock is not None:
                 selector.register(link.sock, selectors.EVENT_READ, link)
-        signal.signal(signal.SIGINT, self._stop)
-        signal.signal(signal.SIGTERM, self._stop)
+        self.opened = True
+
+    def _loop(self, selector: selectors.BaseSelector, camera: socket.socket) -> None:
         next_stats_s = 0.0
-        try:
-            while not self.stop:
-                now = time.monotonic()
-                for link in self.links.values():
-                    link.tick(now, selector)
-                wait = min(POLL_S, max(0.0, self.bridge.next_timer() - now))
-                for key, events in selector.select(wait):
-                    link = key.data
-                    now = time.monotonic()
-                    if events & selectors.EVENT_WRITE:
-                        link.writable(now, selector)
-                    if events & selectors.EVENT_READ and link.sock is not None:
-                        for data in link.read(now, selector):
-                            self.counters[f"received_bytes {link.url.text}"] += len(data)
-                            self.bridge.receive(link.url.text, data, now)
-                    self._send(camera, selector, now)
-                now = time.monotonic()
-                self.bridge.handle_timer(now)
-                self._send(camera, selector, now)
-                if self.stats_path is not None and now >= next_stats_s:
-                    next_stats_s = now + STATS_PERIOD_S
-                    self._write_stats()
-        finally:
-            self._write_stats()
-            camera.close()
+        while not self.stop:
+            now = time.monotonic()
             for link in self.links.values():
-                if link.sock is not None:
-                    link.sock.close()
-            selector.close()
-        return 0
+                link.tick(now, selector)
+            wait = min(POLL_S, max(0.0, self.bridge.next_timer() - now))
+            for key, events in selector.select(wait):
+                link = key.data
+                now = time.monotonic()
+                if events & selectors.EVENT_WRITE:
+                    link.writable(now, selector)
+                if events & selectors.EVENT_READ and link.sock is not None:
+                    for data in link.read(now, selector):
+                        self.counters[f"received_bytes {link.url.text}"] += len(data)
+                        self.bridge.receive(link.url.text, data, now)
+                self._send(camera, selector, now)
+            now = time.monotonic()
+            self.bridge.handle_timer(now)
+            self._send(camera, selector, now)
+            if self.stats_path is not None and now >= next_stats_s:
+                next_stats_s = now + STATS_PERIOD_S
+                self._write_stats()
 
     def _send(self, camera: socket.socket, selector: selectors.BaseSelector, now: float) -> None:
         for out in self.bridge.take_outgoing():
@@ -292,6 +319,16 @@ class CameraRunner:
         if self.stats_path is None:
             return
         stats = {**self.bridge.stats(), "runner": dict(sorted(self.counters.items()))}
+        stats["tcp_streams"] = {
+            text: link.stream_counters()
+            for text, link in self.links.items()
+            if link.url.kind == "tcp"
+        }
         tmp = self.stats_path.with_name(self.stats_path.name + ".tmp")
-        tmp.write_text(json.dumps(stats, indent=2) + "\n")
-        os.replace(tmp, self.stats_path)
+        try:
+            tmp.write_text(json.dumps(stats, indent=2) + "\n")
+            os.replace(tmp, self.stats_path)
+        except OSError as exc:
+            if not self.counters["stats_write_errors"]:
+                print(f"formation camera: --stats {self.stats_path}: {exc}", file=sys.stderr)
+            self.counters["stats_write_errors"] += 1

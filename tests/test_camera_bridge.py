@@ -1,8 +1,10 @@
-"""The camera bridge's core without sockets: its frames against the plant's own camera."""
+"""The camera bridge's core without sockets: its frames against the plant's own camera; and
+what its command line refuses."""
 
 from __future__ import annotations
 
 import math
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -404,3 +406,42 @@ def test_wall_time_base_stamps_each_observer_on_its_own_clock(tmp_path: Path) ->
     offsets = {k: v["clock_offset_s"] for k, v in bridge.stats()["vehicles"].items()}
     assert offsets["1"] == pytest.approx(boot_s[1] + delay_s, abs=1e-3)
     assert offsets["2"] == pytest.approx(boot_s[2] + delay_s, abs=1e-3)
+
+
+# -- the command line -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("vehicles", "problem"),
+    [
+        (["1=udp:127.0.0.1:9"], None),
+        (["9=udp:127.0.0.1:9"], "has no UAV 9"),
+        (["1=serial:/dev/ttyS0"], "expected udp:HOST:PORT"),
+        (["1=tcp:127.0.0.1:70000"], "not in 1..65535"),
+        (["one=udp:127.0.0.1:9"], "expected SYSID=URL"),
+        (["1=udp:127.0.0.1:9", "1=tcp:127.0.0.1:9"], "1 is given twice"),
+    ],
+)
+def test_bad_command_lines_are_one_line_and_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], vehicles: list[str], problem: str | None
+) -> None:
+    from formation.cli import main
+
+    path = tmp_path / "s.yaml"
+    import yaml
+
+    path.write_text(yaml.safe_dump(scenario_dict("case1"), sort_keys=False))
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    port = taken.getsockname()[1]
+    args = ["camera", "--scenario", str(path)]
+    for v in vehicles:
+        args += ["--vehicle", v.replace(":9", f":{port}")]
+    try:
+        assert main(args) == 2
+    finally:
+        taken.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("formation camera: "), err
+    # A valid command line whose udp port is taken fails at the bind, before it runs.
+    assert (problem or "Address already in use") in err
