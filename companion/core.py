@@ -513,6 +513,11 @@ class CompanionCore:
             "telemetry_refused": self.own.refused,
             "telemetry_out_of_order": self.own.out_of_order,
             **self.profile.counters(),
+            **(
+                {"global_position_stream_granted": self.engagement.stream_granted}
+                if self.global_position
+                else {}
+            ),
             "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),

@@ -437,6 +437,7 @@ def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int()
         ap.telemetry(k * DT)
     assert [m.time_boot_ms for m in ap.of_type("SET_POSITION_TARGET_LOCAL_NED")] == [10, 20, 30]
     assert core.counters["ignored_local_position_ned"] == 4
+    assert core.counters_dict()["global_position_stream_granted"] is False
     assert core.own.latest is not None
     assert core.own.latest.pos_ned_m == pytest.approx((0.06, 0.0, -10.0), abs=0.01)
     # retried on the vehicle's time until acknowledged
@@ -453,7 +454,7 @@ def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int()
     for k in range(250, 400):
         ap.telemetry(k * DT)
     assert len([m for m in ap.of_type("COMMAND_LONG") if m.param1 == 33.0]) == 5
-    assert core.engagement.stream_granted
+    assert core.counters_dict()["global_position_stream_granted"] is True
 
 
 def test_ardupilot_reengages_guided_after_a_failsafe_when_asked_to() -> None:
