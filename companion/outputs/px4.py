@@ -17,13 +17,17 @@ Where PX4 handles it: ``src/modules/mavlink/mavlink_receiver.cpp``,
 ``handle_message_set_position_target_local_ned`` (LOCAL_NED; the type_mask
 picks position, velocity and acceleration into the trajectory setpoint), and
 ``src/modules/fw_pos_control/FixedwingPositionControl.cpp``, ``Run()`` /
-``control_auto_path`` (offboard flies the setpoint as a path: a position is
-required; the velocity gives the path's direction; the acceleration's part
-normal to the velocity becomes the path's curvature, radius = |v|^2 / |a_n|).
-PX4 fixed-wing flies its trim airspeed in offboard (the setpoint's
-cruising_speed is forced to NaN), so the along-track part of the command --
-the speed the controller asks for -- cannot act: only the path's geometry
-does. Engages OFFBOARD (``custom_mode = 6 << 16``), as the generic profile.
+``control_auto_path``: offboard flies the setpoint as a path. A position is
+required and its z is the TECS's altitude setpoint; the velocity gives the
+path's direction; the acceleration's horizontal part normal to the
+horizontal velocity becomes the path's curvature (``loiter_radius =
+|v_xy|^2 / |a_n|``). PX4 fixed-wing flies its trim airspeed in offboard (the
+setpoint's cruising_speed is forced to NaN), so the along-track part of the
+command -- the speed the controller asks for -- cannot act: only the path's
+geometry does. Height, too, acts only through the prediction: with
+``horizon_s`` = 0 the altitude setpoint is the present altitude (held);
+with h > 0 it leads by ``v_z h + a_z h^2 / 2``. Engages OFFBOARD
+(``custom_mode = 6 << 16``), as the generic profile.
 """
 
 from __future__ import annotations
