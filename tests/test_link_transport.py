@@ -440,6 +440,40 @@ def test_a_companion_in_udp_listen_mode_answers_an_autopilot_that_sends_first(
     assert counters["link"]["peer_changes"] == 1
 
 
+def listening(port: int) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=1).close()
+    except OSError:
+        return False
+    return True
+
+
+@pytest.mark.processes
+def test_pymavlinks_tcp_client_talks_to_the_plants_tcp_endpoint(tmp_path: Path) -> None:
+    from tests.support.mavlink_client import announce, connected, wait_for
+
+    port = free_tcp_block(1)
+    data = scenario_dict("case1", duration_s=30.0)
+    data["vehicles"] = [{**data["vehicles"][0], "companion": False, "tcp_port": port}]
+    path = write_scenario(tmp_path, data)
+    args = [*FORMATION, "plant", "--scenario", str(path), "--out", str(tmp_path / "p")]
+    with started([*args, "--realtime"], tmp_path, "plant") as plant:
+        # pymavlink retries a refused connect on the same socket, which Linux then
+        # reports closed: connect once the plant listens.
+        wait_until(lambda: listening(port), 60, "the plant's TCP endpoint")
+        with connected(f"tcp:127.0.0.1:{port}", 255, 190) as gcs:
+            # The plant's link speaks once it has heard something on it (UDP or TCP).
+            assert announce(gcs, until="LOCAL_POSITION_NED").get_srcSystem() == 1
+            gcs.mav.param_request_read_send(1, 1, b"FORM_AX_MAX", -1)
+            param = wait_for(gcs, "PARAM_VALUE", 10, param_id="FORM_AX_MAX")
+            assert param.param_value == pytest.approx(5.0)
+        plant.stop()
+    served = json.loads((tmp_path / "p" / "counters.json").read_text())["runner"]["tcp"]["1"]
+    assert served["clients_accepted"] == 2  # the probe and pymavlink
+    assert served["stream_frames"] >= 1
+    assert served["stream_discarded_bytes"] == 0
+
+
 def one_line_failure(args: list[str]) -> str:
     result = subprocess.run(args, capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 2, result.stdout + result.stderr
