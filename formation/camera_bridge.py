@@ -54,6 +54,11 @@ more of latency). Whether a frame comes before or after the companion's
 answer to the next step depends on the scheduler: such runs are close to,
 not byte for byte, the plant-camera run (tests/test_camera_process.py).
 
+The scenario's camera blackouts (``events:``) blind an observer at the steps
+the plant's camera would be blind, in the shared time base (in the wall one
+simulation time means nothing). Not mirrored: the camera channel's
+impairment (``links``), which is the plant's link model.
+
 Awaited vehicles: those heard from (both messages) whose last report
 arrived within ``stale_s`` of the runner's clock; a silent one is left out
 of the frames -- neither seen nor seeing -- until it reports again, so one
@@ -97,6 +102,7 @@ from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID
 from sitl_plant.camera import camera_frame
+from sitl_plant.events import EventSchedule
 
 TimeBase = Literal["shared", "wall"]
 
@@ -232,6 +238,8 @@ class CameraBridge:
             s: (scenario.camera_host(t.index), scenario.camera_port(t.index))
             for s, t in self.tracks.items()
         }
+        sysids = [v.sysid for v in scenario.vehicles]
+        self.schedule = EventSchedule(scenario.events, sysids, scenario.dt_s)
         self.frame_index = 0
         self.next_step: int | None = None
         """Shared time base: the step of the next frame (None until the first reports)."""
@@ -408,7 +416,7 @@ class CameraBridge:
                 return
             image_s = max(0.0, delivery_s - self.camera.latency_s)
             rows = [t.state_at(image_s) for t in awaited]
-            self._emit(awaited, rows, [image_s] * len(awaited))
+            self._emit(awaited, rows, [image_s] * len(awaited), self.next_step)
             self.next_step = self._frame_step_from(self.next_step + 1)
 
     def _frame_step_from(self, step: int) -> int:
@@ -449,7 +457,9 @@ class CameraBridge:
         tracks: list[_Track],
         rows: list[tuple[float, float, float, float, float, float]],
         image_times_s: list[float],
+        step: int | None = None,
     ) -> None:
+        """One frame; ``step``: the scenario step it is delivered at (its blackouts apply)."""
         states = np.array(rows, dtype=np.float64)
         found, counts = camera_frame(states, self.camera, self.rng)
         self.counters["frames"] += 1
@@ -461,8 +471,12 @@ class CameraBridge:
         self.detections["not_reporting"] += n * (n - 1) - m * (m - 1)
         frames: dict[int, list[bytes]] = {}
         camera = self.camera
+        blind_step = step if self.schedule.blackouts else None
         for d in found:
             observer, detected = tracks[d.observer], tracks[d.detected]
+            if blind_step is not None and self.schedule.blind(observer.index, blind_step):
+                self.detections["blackout"] += 1
+                continue
             frame = self.camera_codecs[observer.sysid].encode_fields(
                 mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING,
                 round(image_times_s[d.observer] * 1e6),

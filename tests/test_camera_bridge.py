@@ -128,12 +128,16 @@ def assert_frames_match(
 
 
 def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(tmp_path: Path) -> None:
-    # A narrow field of view and dropouts: which pairs a frame has, and how many random
-    # draws it takes, change from frame to frame.
+    # Dropouts and a blackout: which pairs a frame has, and how many random draws it
+    # takes, change from frame to frame. (A narrow field of view or the minimum range would
+    # too, but a pair on their edge may fall either side by GLOBAL_POSITION_INT's
+    # centimetre, and one frame's other draw count parts the two random streams for good:
+    # UAVs 1 and 3 pass within 0.5 m.)
     s = scenario(
         tmp_path,
         telemetry=ALL_STREAMS_AT_100_HZ,
-        camera={"fov_azimuth_half_deg": 70.0, "dropout_probability": 0.2},
+        camera={"dropout_probability": 0.2, "range_min_m": 0.0},
+        events=[{"kind": "camera_blackout", "uav": 4, "t_s": 1.0, "duration_s": 1.0}],
     )
     bridge = CameraBridge(s, {v.sysid: GCS for v in s.vehicles})
     formation = Formation(s, bridge)
@@ -145,9 +149,11 @@ def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(tmp_path: Pat
     stats = bridge.stats()
     assert stats["frames"] == 301
     detections = stats["detections"]
-    assert detections["dropped"] > 0 and detections["outside_fov"] > 0
+    assert detections["dropped"] > 0
+    assert detections["blackout"] > 0
     assert counts_of(formation.plant.counters_dict()) == {
-        k: detections[k] for k in ("detected", "outside_fov", "outside_range", "dropped")
+        k: detections[k]
+        for k in ("detected", "outside_fov", "outside_range", "dropped", "blackout")
     }
 
 
@@ -155,6 +161,7 @@ def counts_of(counters: dict[str, Any]) -> dict[str, int]:
     plant = counters["plant"]
     names = {"detected": "detections", "outside_fov": "outside_fov"}
     names |= {"outside_range": "outside_range", "dropped": "dropped"}
+    names |= {"blackout": "blackout_detections"}
     return {k: plant.get(f"camera_{name}", 0) for k, name in names.items()}
 
 
