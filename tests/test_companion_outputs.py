@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -16,10 +17,13 @@ from companion.outputs.ardupilot import (
     quaternion_from_euler,
 )
 from companion.outputs.px4 import predicted_setpoint
+from formation.inmemory import InMemoryFormation
+from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.setpoint import velocity_frame_to_ned
 from mavlink_dialect.telemetry import OwnState
+from tests.support.scenarios import scenario_dict, write_scenario
 
 HOME_ALT_M = 488.0
 
@@ -257,3 +261,47 @@ def test_guided_is_an_ardupilot_heartbeat_in_custom_mode_15() -> None:
     assert not PLANE_GUIDED.reached(heartbeat(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 10))
     assert not PLANE_GUIDED.reached(heartbeat(mavlink.MAV_AUTOPILOT_PX4, 15))
     assert PLANE_GUIDED.set_mode_params == (1.0, 15.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "own_state_source"),
+    [("ardupilot", "local"), ("px4", "local"), ("ardupilot", "global")],
+)
+def test_the_emulated_autopilot_takes_every_message_of_its_profile_in_memory(
+    autopilot: str, own_state_source: str, tmp_path: Path
+) -> None:
+    # The wire contract end to end: plant emulation and companion profile agree on
+    # every mask, frame, command and unit (whether the formation converges is the
+    # scenario's business, tests/test_formation_run.py).
+    data = scenario_dict(
+        "case1",
+        duration_s=1.0,
+        vehicle_defaults={"autopilot": autopilot},
+        companion={"own_state_source": own_state_source},
+    )
+    scenario = load_scenario(write_scenario(tmp_path, data))
+    formation = InMemoryFormation.from_scenario(scenario)
+    formation.run()
+    plant: dict[str, Any] = formation.plant.counters_dict()
+    steps = plant["steps"]
+    assert steps == 100
+    for sysid, vehicle in plant["vehicles"].items():
+        assert vehicle["ignored"] == {} and vehicle["lockstep_misses"] == 0, sysid
+        if autopilot == "px4":
+            assert vehicle["setpoints_accepted"] == steps, sysid
+        else:
+            assert vehicle["attitude_targets_accepted"] == steps, sysid
+    for companion in formation.companions.values():
+        counters = companion.counters_dict()
+        assert counters["setpoints_sent"] == steps
+        assert counters["engaged"] is True
+        if autopilot == "ardupilot":
+            for command in ("guided_change_speed", "guided_change_altitude"):
+                results = counters[command]
+                assert isinstance(results, dict)
+                assert results["sent"] >= 5 and results == {
+                    "sent": results["sent"],
+                    "accepted": results["sent"],
+                }, command
+        if own_state_source == "global":
+            assert counters["global_position_stream_granted"] is True
