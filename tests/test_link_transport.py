@@ -474,6 +474,27 @@ def test_pymavlinks_tcp_client_talks_to_the_plants_tcp_endpoint(tmp_path: Path) 
     assert served["stream_discarded_bytes"] == 0
 
 
+@pytest.mark.processes
+def test_the_autopilot_flag_chooses_what_the_companion_sends(tmp_path: Path) -> None:
+    from mavlink_dialect.modes import MainMode, base_mode, custom_mode
+    from tests.support.mavlink_client import connected, wait_for
+    from tests.test_companion_process import leader_config
+
+    port = free_udp_block(2)
+    config = tmp_path / "companion.yaml"
+    config.write_text(yaml.safe_dump(leader_config(port, port + 1)))  # generic, in the file
+    args = [*FORMATION, "companion", "--config", str(config), "--autopilot", "px4"]
+    with connected(f"udpin:127.0.0.1:{port}", 1, 1) as autopilot, started(args, tmp_path, "c"):
+        wait_for(autopilot, "HEARTBEAT", 30)
+        mode = (base_mode(True, MainMode.OFFBOARD), custom_mode(MainMode.OFFBOARD))
+        autopilot.mav.heartbeat_send(1, 0, *mode, 4)
+        autopilot.mav.local_position_ned_send(0, 0.0, 0.0, -10.0, 1.0, 0.0, 0.0)
+        autopilot.mav.attitude_send(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        setpoint = wait_for(autopilot, "SET_POSITION_TARGET_LOCAL_NED", 10)
+    assert setpoint.type_mask == 3072  # PX4's position + velocity + acceleration, not 3135
+    assert setpoint.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+
+
 def one_line_failure(args: list[str]) -> str:
     result = subprocess.run(args, capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 2, result.stdout + result.stderr
