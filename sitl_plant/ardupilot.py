@@ -177,13 +177,14 @@ class ForcedAxes:
 
 
 def forced_axes(type_mask: int) -> ForcedAxes:
+    """ArduPlane also forces an axis when ``attitude_mask == 0b10000000``; every test mask
+    has that bit already, so that case needs no test of its own."""
     inverted = (type_mask ^ 0xFF) & 0xFF
     attitude = inverted & 0b10000111
-    every = attitude == 0b10000000
     return ForcedAxes(
-        roll=bool(attitude & 0b10000001) or every,
-        pitch=bool(attitude & 0b10000010) or every,
-        yaw=bool(attitude & 0b10000100) or every,
+        roll=bool(attitude & 0b10000001),
+        pitch=bool(attitude & 0b10000010),
+        yaw=bool(attitude & 0b10000100),
         throttle=bool(inverted & IGNORE_THROTTLE),
     )
 

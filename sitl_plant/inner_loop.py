@@ -57,11 +57,6 @@ def lag_rate(value: float, target: float, tau_s: float, dt_s: float) -> float:
     return (target - value) * lag_fraction(dt_s, tau_s) / dt_s
 
 
-def turn_rate_rad_s(bank_rad: float, speed_m_s: float) -> float:
-    """Course rate of a coordinated level turn at bank ``bank_rad`` (``speed_m_s`` > 0)."""
-    return G_M_S2 * math.tan(bank_rad) / speed_m_s
-
-
 def bank_for_lateral_accel(a_lat_m_s2: float, limit_rad: float) -> float:
     """The bank of a level turn with this lateral acceleration, within ``+-limit_rad``."""
     return max(-limit_rad, min(limit_rad, math.atan(a_lat_m_s2 / G_M_S2)))

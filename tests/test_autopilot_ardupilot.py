@@ -361,7 +361,7 @@ def test_mask_semantics_of_ardupilot_set_attitude_target() -> None:
         False,
     )
     assert (roll_pitch.roll, roll_pitch.pitch, roll_pitch.yaw) == (True, True, False)
-    for mask in (0, 7, 64, 126):  # ATTITUDE_IGNORE clear: every angle is forced
+    for mask in (0, 7, 64, 126, 127):  # ATTITUDE_IGNORE clear: every angle is forced
         axes = forced_axes(mask)
         assert axes.roll and axes.pitch and axes.yaw
     assert forced_axes(132).throttle and not forced_axes(196).throttle

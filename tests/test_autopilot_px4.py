@@ -1,0 +1,210 @@
+"""Conformance of the emulated PX4 fixed-wing in offboard, driven as a real one is.
+
+Setpoints are SET_POSITION_TARGET_LOCAL_NED of the generated dialect with the
+px4 profile's type_mask 3072 (position, velocity, acceleration; yaw and yaw
+rate ignored), sent on the companion link of a ``PlantCore`` in simulation time.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.modes import MainMode, main_mode_of
+from mavlink_dialect.setpoint import accel_setpoint_message
+from sitl_plant.px4 import TYPE_MASK_PATH
+from tests.test_autopilot_ardupilot import CRUISE, DT, HEIGHT, Bench, config
+
+VELOCITY_ONLY = 0b110111000111  # position, acceleration, yaw, yaw rate ignored
+
+
+def px4(**emulation: Any) -> Bench:
+    return Bench(config("px4", "offboard", **emulation))
+
+
+def path_setpoint(
+    time_boot_ms: int,
+    pos_ned_m: tuple[float, float, float],
+    vel_ned_m_s: tuple[float, float, float],
+    accel_ned_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    type_mask: int = TYPE_MASK_PATH,
+    frame: int = mavlink.MAV_FRAME_LOCAL_NED,
+) -> Any:
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        time_boot_ms, 1, 1, frame, type_mask, *pos_ned_m, *vel_ned_m_s, *accel_ned_m_s2, 0.0, 0.0
+    )
+
+
+def test_heartbeat_says_px4_fixed_wing_in_offboard() -> None:
+    bench = px4()
+    bench.run(1.0)
+    beat = bench.take("HEARTBEAT")[-1]
+    assert beat.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert beat.type == mavlink.MAV_TYPE_FIXED_WING
+    assert main_mode_of(beat.custom_mode) == MainMode.OFFBOARD
+
+
+def fly_line(bench: Bench, seconds: float, speed_m_s: float) -> None:
+    """A straight path north through the origin at the flight's height, its velocity's
+    magnitude ``speed_m_s`` (not a speed PX4 flies)."""
+    bench.run(
+        seconds,
+        lambda: bench.send(
+            path_setpoint(bench.core.time_boot_ms, (0.0, 0.0, -HEIGHT), (speed_m_s, 0.0, 0.0))
+        ),
+    )
+
+
+@pytest.mark.parametrize("setpoint_speed_m_s", [3.0, 40.0])
+def test_3072_converges_onto_a_straight_path_at_trim_speed_whatever_the_velocity(
+    setpoint_speed_m_s: float,
+) -> None:
+    bench = px4()
+    bench.core.state[0, 1] = 40.0  # 40 m east of the path
+    bench.core.state[0, 2] = -HEIGHT - 10.0  # and 10 m above it
+    fly_line(bench, 40.0, setpoint_speed_m_s)
+    _x, y, z, v, chi, _gamma = bench.state
+    assert abs(y) < 0.05
+    assert abs(math.degrees(chi)) < 0.2
+    assert -z == pytest.approx(HEIGHT, abs=0.05)
+    assert v == pytest.approx(CRUISE, abs=0.01)
+    counters = bench.vehicle.counters
+    assert counters.setpoints_accepted == 4000
+    assert counters.ignored == {}
+
+
+def test_3072_converges_onto_a_circle_of_the_curvature_of_the_acceleration() -> None:
+    """Each step the setpoint is the circle's point nearest to the vehicle, the tangent
+    velocity (3 m/s: its magnitude is no speed) and the centripetal acceleration that gives
+    a radius of 150 m at that velocity."""
+    radius_m, tangent_m_s = 150.0, 3.0
+    bench = px4()
+    bench.core.state[0, 0] = -120.0  # inside the circle (centre at the origin)
+
+    def send() -> None:
+        x, y = bench.state[:2]
+        bearing = math.atan2(y, x)
+        n, e = math.cos(bearing), math.sin(bearing)
+        point = (radius_m * n, radius_m * e, -HEIGHT)
+        velocity = (-e * tangent_m_s, n * tangent_m_s, 0.0)  # clockwise
+        centripetal = tangent_m_s**2 / radius_m
+        accel = (-n * centripetal, -e * centripetal, 0.0)
+        bench.send(path_setpoint(bench.core.time_boot_ms, point, velocity, accel))
+
+    bench.run(60.0, send)
+    radii = []
+    for _ in range(round(20.0 / DT)):
+        send()
+        bench.step()
+        radii.append(math.hypot(*bench.state[:2]))
+    assert max(abs(r - radius_m) for r in radii) < 0.01
+    assert bench.state[3] == pytest.approx(CRUISE, abs=0.01)
+    # the curvature feed-forward banks as a steady turn of that radius at trim speed
+    assert bench.vehicle.bank[0] == pytest.approx(
+        math.atan(CRUISE**2 / radius_m / 9.80665), abs=0.01
+    )
+
+
+def test_without_the_curvature_the_circle_is_followed_with_a_larger_error() -> None:
+    radius_m = 150.0
+    bench = px4()
+    bench.core.state[0, 0] = -radius_m
+
+    def send() -> None:
+        x, y = bench.state[:2]
+        bearing = math.atan2(y, x)
+        n, e = math.cos(bearing), math.sin(bearing)
+        point = (radius_m * n, radius_m * e, -HEIGHT)
+        bench.send(path_setpoint(bench.core.time_boot_ms, point, (-e, n, 0.0)))
+
+    bench.run(60.0, send)
+    assert abs(math.hypot(*bench.state[:2]) - radius_m) > 0.1  # 20 times the error with it
+
+
+def test_do_change_speed_is_accepted_and_not_applied() -> None:
+    bench = px4()
+    assert bench.command(mavlink.MAV_CMD_DO_CHANGE_SPEED, 0, 25.0, -1) == 0
+    fly_line(bench, 5.0, CRUISE)
+    assert bench.state[3] == pytest.approx(CRUISE, abs=0.01)
+    counters = bench.vehicle.counters
+    assert counters.ignored == {"do_change_speed:not_applied": 1}
+    assert counters.commands == {f"{mavlink.MAV_CMD_DO_CHANGE_SPEED}:0": 1}
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
+        mavlink.MAV_FRAME_BODY_OFFSET_NED,
+        mavlink.MAV_FRAME_GLOBAL,
+    ],
+)
+def test_an_unsupported_frame_is_refused_and_changes_nothing(frame: int) -> None:
+    bench = px4()
+    bench.send(path_setpoint(0, (0.0, 100.0, -HEIGHT), (0.0, 20.0, 0.0)))
+    before = bench.vehicle.px4.setpoint if bench.vehicle.px4 else None
+    bench.send(path_setpoint(0, (0.0, 0.0, -HEIGHT), (20.0, 0.0, 0.0), frame=frame))
+    assert bench.vehicle.px4 is not None and bench.vehicle.px4.setpoint == before
+    assert bench.vehicle.counters.setpoints_refused == {"unsupported_frame": 1}
+
+
+@pytest.mark.parametrize(
+    ("mask", "cause"), [(VELOCITY_ONLY, "velocity_only"), (3135, "acceleration_only")]
+)
+def test_a_setpoint_without_position_gives_no_guidance_and_the_vehicle_flies_level(
+    mask: int, cause: str
+) -> None:
+    bench = px4()
+    bench.core.state[0, 4] = 0.3  # on a course of 0.3 rad
+    bench.run(
+        5.0,
+        lambda: bench.send(
+            path_setpoint(bench.core.time_boot_ms, (0, 0, 0), (0, 20, 0), (0, 5, 0), mask)
+        ),
+    )
+    _x, _y, z, v, chi, _gamma = bench.state
+    assert chi == pytest.approx(0.3, abs=1e-9)
+    assert -z == pytest.approx(HEIGHT, abs=1e-6)
+    assert v == pytest.approx(CRUISE, abs=1e-6)
+    assert bench.vehicle.counters.ignored == {f"set_position_target_local_ned:{cause}": 500}
+    assert bench.vehicle.flight.mode == MainMode.OFFBOARD  # the stream is alive
+
+
+def test_offboard_loss_after_com_of_loss_t_falls_back_to_position_mode() -> None:
+    bench = px4()
+    fly_line(bench, 1.0, CRUISE)
+    bench.run(0.9)
+    assert bench.vehicle.flight.mode == MainMode.OFFBOARD
+    bench.run(0.2)
+    after = bench.vehicle.flight
+    assert after.mode == MainMode.POSCTL
+    assert bench.vehicle.counters.failsafes == 1
+    texts = [t.text for t in bench.take("STATUSTEXT")]
+    assert "Failsafe: offboard setpoints lost, POSCTL" in texts
+
+
+def test_fw_r_lim_clamps_the_bank_and_is_a_parameter() -> None:
+    bench = px4(roll_limit_deg=20.0)
+    assert bench.vehicle.params.values["FW_R_LIM"] == 20.0
+    bench.core.state[0, 1] = 200.0
+    peak = 0.0
+
+    def send() -> None:
+        nonlocal peak
+        peak = max(peak, abs(bench.vehicle.bank[0]))
+        bench.send(path_setpoint(bench.core.time_boot_ms, (0.0, 0.0, -HEIGHT), (1.0, 0.0, 0.0)))
+
+    bench.run(5.0, send)
+    assert math.degrees(peak) == pytest.approx(20.0, abs=0.01)
+
+
+def test_the_generic_vehicle_still_takes_only_3135() -> None:
+    bench = Bench(config("generic"))
+    bench.send(path_setpoint(0, (0.0, 0.0, -HEIGHT), (20.0, 0.0, 0.0)))
+    bench.send(accel_setpoint_message(0, 1, 1, (0.0, 1.0, 0.0)))
+    counters = bench.vehicle.counters
+    assert counters.setpoints_refused == {"unsupported_type_mask": 1}
+    assert counters.setpoints_accepted == 1
