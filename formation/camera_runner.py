@@ -16,9 +16,10 @@ bridge tells the vehicles on it apart by system id:
 
 Camera packets go from one unbound UDP socket to each companion's camera
 address. SIGINT and SIGTERM stop it; ``--stats FILE`` gets the bridge's
-counters and the runner's (packets sent, send errors by errno, per link what
-arrived, TCP connections and what each stream's splitter discarded) as
-JSON, once a second and at the end.
+counters, the runner's (camera datagrams sent, send errors by errno) and
+each link's (bytes received, sends without a peer, errors by errno, TCP
+connections and what its stream splitter discarded) as JSON, once a second
+and at the end.
 """
 
 from __future__ import annotations
@@ -47,6 +48,10 @@ TCP_RETRY_S = 1.0
 STATS_PERIOD_S = 1.0
 MAX_TCP_PENDING = 65536
 """Bytes waiting for a slow TCP peer at most; more is dropped (counted)."""
+
+
+def _errno_name(code: int | None) -> str:
+    return errno.errorcode.get(code or 0, str(code))
 
 
 class LinkUrlError(ValueError):
@@ -80,9 +85,9 @@ def parse_link_url(text: str) -> LinkUrl:
 class _Link:
     """One vehicle URL's socket."""
 
-    def __init__(self, url: LinkUrl, counters: Counter[str]) -> None:
+    def __init__(self, url: LinkUrl) -> None:
         self.url = url
-        self.counters = counters
+        self.counters: Counter[str] = Counter()
         self.sock: socket.socket | None = None
         self.peers: list[tuple[str, int]] = []
         self.splitter = FrameSplitter()
@@ -108,11 +113,15 @@ class _Link:
             self.peers = [self.destination]
         self.sock = sock
 
-    def stream_counters(self) -> dict[str, int]:
-        """What the TCP stream's splitters have handed out and discarded, all connections."""
-        totals = Counter(self.stream_totals)
-        totals.update(self.splitter.counters())
-        return dict(totals)
+    def stats(self) -> dict[str, object]:
+        """Its counters; a TCP link's with what its streams' splitters handed out and
+        discarded, over all its connections."""
+        out: dict[str, object] = dict(sorted(self.counters.items()))
+        if self.url.kind == "tcp":
+            totals = Counter(self.stream_totals)
+            totals.update(self.splitter.counters())
+            out["stream"] = dict(totals)
+        return out
 
     def tick(self, now_s: float, selector: selectors.BaseSelector) -> None:
         """TCP: connect when due; finish a connection in progress."""
@@ -149,13 +158,11 @@ class _Link:
     def _tcp_connected(self, selector: selectors.BaseSelector) -> None:
         assert self.sock is not None
         self.connecting = False
-        self.counters[f"tcp_connects {self.url.text}"] += 1
+        self.counters["tcp_connects"] += 1
         selector.modify(self.sock, selectors.EVENT_READ, self)
 
     def _tcp_failed(self, now_s: float, code: int) -> None:
-        self.counters[
-            f"tcp_connect_failures {self.url.text} {errno.errorcode.get(code, code)}"
-        ] += 1
+        self.counters[f"tcp_connect_failures_{_errno_name(code)}"] += 1
         self.retry_at_s = now_s + TCP_RETRY_S
 
     def _close(self, now_s: float, selector: selectors.BaseSelector) -> None:
@@ -180,11 +187,9 @@ class _Link:
                 return []
             except OSError as exc:
                 data = b""
-                self.counters[
-                    f"tcp_errors {self.url.text} {errno.errorcode.get(exc.errno or 0)}"
-                ] += 1
+                self.counters[f"tcp_errors_{_errno_name(exc.errno)}"] += 1
             if not data:
-                self.counters[f"tcp_closed {self.url.text}"] += 1
+                self.counters["tcp_closed"] += 1
                 self._close(now_s, selector)
                 return []
             frames = self.splitter.feed(data)
@@ -196,7 +201,7 @@ class _Link:
             except (BlockingIOError, InterruptedError):
                 return out
             except OSError as exc:  # e.g. ECONNREFUSED from an earlier udpout send
-                self.counters[f"receive_errors {errno.errorcode.get(exc.errno or 0)}"] += 1
+                self.counters[f"receive_errors_{_errno_name(exc.errno)}"] += 1
                 return out
             if self.url.kind == "udp" and address not in self.peers:
                 self.peers.append(address)
@@ -204,11 +209,11 @@ class _Link:
 
     def send(self, data: bytes, now_s: float, selector: selectors.BaseSelector) -> None:
         if self.sock is None or self.connecting or (self.url.kind == "udp" and not self.peers):
-            self.counters["link_unsent_no_peer"] += 1
+            self.counters["unsent_no_peer"] += 1
             return
         if self.url.kind == "tcp":
             if len(self.pending) + len(data) > MAX_TCP_PENDING:
-                self.counters["link_dropped_tcp_full"] += 1
+                self.counters["unsent_tcp_full"] += 1
                 return
             self.pending += data
             self._flush(now_s, selector)
@@ -217,7 +222,7 @@ class _Link:
             try:
                 self.sock.sendto(data, peer)
             except OSError as exc:
-                self.counters[f"send_errors {errno.errorcode.get(exc.errno or 0)}"] += 1
+                self.counters[f"send_errors_{_errno_name(exc.errno)}"] += 1
 
     def _flush(self, now_s: float, selector: selectors.BaseSelector) -> None:
         if self.sock is None or not self.pending:
@@ -227,7 +232,7 @@ class _Link:
         except BlockingIOError:
             sent = 0
         except OSError as exc:
-            self.counters[f"send_errors {errno.errorcode.get(exc.errno or 0)}"] += 1
+            self.counters[f"send_errors_{_errno_name(exc.errno)}"] += 1
             self._close(now_s, selector)
             return
         self.pending = self.pending[sent:]
@@ -244,7 +249,7 @@ class CameraRunner:
         self.bridge = bridge
         self.stats_path = stats
         self.counters: Counter[str] = Counter()
-        self.links = {url.text: _Link(url, self.counters) for url in links}
+        self.links = {url.text: _Link(url) for url in links}
         self.stop = False
         self.opened = False
 
@@ -293,7 +298,7 @@ class CameraRunner:
                     link.writable(now, selector)
                 if events & selectors.EVENT_READ and link.sock is not None:
                     for data in link.read(now, selector):
-                        self.counters[f"received_bytes {link.url.text}"] += len(data)
+                        link.counters["received_bytes"] += len(data)
                         self.bridge.receive(link.url.text, data, now)
                 self._send(camera, selector, now)
             now = time.monotonic()
@@ -313,17 +318,13 @@ class CameraRunner:
                 camera.sendto(out.data, (out.host, out.port))
                 self.counters["camera_datagrams_sent"] += 1
             except OSError as exc:
-                self.counters[f"camera_send_errors {errno.errorcode.get(exc.errno or 0)}"] += 1
+                self.counters[f"camera_send_errors_{_errno_name(exc.errno)}"] += 1
 
     def _write_stats(self) -> None:
         if self.stats_path is None:
             return
         stats = {**self.bridge.stats(), "runner": dict(sorted(self.counters.items()))}
-        stats["tcp_streams"] = {
-            text: link.stream_counters()
-            for text, link in self.links.items()
-            if link.url.kind == "tcp"
-        }
+        stats["links"] = {text: link.stats() for text, link in self.links.items()}
         tmp = self.stats_path.with_name(self.stats_path.name + ".tmp")
         try:
             tmp.write_text(json.dumps(stats, indent=2) + "\n")
