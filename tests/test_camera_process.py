@@ -15,11 +15,15 @@ import pytest
 
 from formation.inmemory import InMemoryFormation
 from formation.metrics import compute_metrics, statuses_from_tlog, truth_from_rows
-from formation.run import report
+from formation.run import report as run_report
 from formation.scenario import load_scenario
+from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.ports import CAMERA_COMPONENT_ID
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
+from tests.test_camera_bridge import report
 
 pytestmark = pytest.mark.processes
 
@@ -118,9 +122,69 @@ def test_the_camera_process_over_tcp_and_udp_flies_case1_as_the_plants_camera(
     counters = json.loads((run_dir / "counters.json").read_text())
     assert counters["plant"].get("camera_detections", 0) == 0  # the plant's camera was off
     assert counters["plant"].get("lockstep_missed_steps", 0) == 0
-    metrics = report(run_dir, io.StringIO(), plots=False)
+    metrics = run_report(run_dir, io.StringIO(), plots=False)
     for v in metrics["vehicles"]:
         assert v["settling_time_s"] is not None and v["settling_time_s"] < 10.0, v
     rms_m = metrics["formation_rms_error_last_10s_m"]
     reference_m = reference_rms_m(path)
     assert rms_m <= 1.5 * reference_m, (rms_m, reference_m)
+
+
+def test_on_a_udpout_link_the_camera_speaks_first_asks_for_streams_and_stops_on_sigterm(
+    tmp_path: Path,
+) -> None:
+    """Two vehicles behind one ``udpout:`` URL (a scripted autopilot here): heartbeats
+    from the start, interval requests once it speaks, packets to both companions."""
+    data = scenario_dict("case1", camera={"range_sigma_m": 0.0, "angle_sigma_rad": 0.0})
+    data["vehicles"] = data["vehicles"][:2]
+    path = write_scenario(tmp_path, data)
+    s = load_scenario(path)
+    vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    vehicle.bind(("127.0.0.1", 0))
+    vehicle.settimeout(10.0)
+    companions = []
+    for i in range(2):
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind((s.camera_host(i), s.camera_port(i)))
+        sock.settimeout(10.0)
+        companions.append(sock)
+    url = f"udpout:127.0.0.1:{vehicle.getsockname()[1]}"
+    stats_path = tmp_path / "camera.json"
+    args = [*FORMATION, "camera", "--scenario", str(path), "--stats", str(stats_path)]
+    args += ["--vehicle", f"1={url}", "--vehicle", f"2={url}"]
+    codec = MavCodec(0, 0)
+    try:
+        with started(args, tmp_path, "camera") as camera:
+            heard: dict[int, Any] = {}
+            while len(heard) < 2:
+                datagram, camera_address = vehicle.recvfrom(65536)
+                for msg in codec.decode(datagram).messages:
+                    if msg.get_type() == "HEARTBEAT":
+                        heard[msg.get_srcSystem()] = msg
+            assert {m.type for m in heard.values()} == {mavlink.MAV_TYPE_CAMERA}
+            assert {m.get_srcComponent() for m in heard.values()} == {CAMERA_COMPONENT_ID}
+            for k in range(3):
+                for sysid in (1, 2):
+                    vehicle.sendto(report(sysid, 0.01 * k, (3.0 * sysid, 0.0, 0.0)), camera_address)
+            asked: set[tuple[int, float]] = set()
+            while len(asked) < 2:
+                for msg in codec.decode(vehicle.recv(65536)).messages:
+                    if msg.get_type() == "COMMAND_LONG":
+                        asked.add((msg.target_system, msg.param1))
+            assert asked == {(1, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)} | {
+                (2, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT)
+            }
+            for i, sock in enumerate(companions):
+                (packet,) = codec.decode(sock.recv(65536)).messages
+                assert packet.observer_sysid == i + 1 and packet.detected_sysid == 2 - i
+                assert packet.range_m == pytest.approx(3.0, abs=0.011)
+                assert packet.time_usec == 0  # the first frame: t = 0
+            camera.signal(signal.SIGTERM)
+            assert camera.wait(30) == 0, camera.output()
+    finally:
+        vehicle.close()
+        for sock in companions:
+            sock.close()
+    stats = json.loads(stats_path.read_text())
+    assert stats["frames"] == 3 and stats["counters"]["interval_requests"] >= 2
+    assert stats["links"][url].get("unsent_no_peer", 0) == 0
