@@ -99,6 +99,12 @@ def _sendto(sock: socket.socket, data: bytes, to: tuple[str, int]) -> bool:
     return True
 
 
+def _writable(sock: socket.socket) -> bool:
+    poller = select.poll()
+    poller.register(sock, select.POLLOUT)
+    return bool(poller.poll(0))
+
+
 def _log_stderr(line: str) -> None:
     print(f"companion: {line}", file=sys.stderr, flush=True)
 
@@ -241,7 +247,6 @@ class TcpLink(LinkTransport):
     def _connected(self) -> None:
         self.connected = True
         self.counters["connects"] += 1
-        self._backoff_s = RECONNECT_FIRST_S
         if self._quiet:
             self.log(f"link {self.url} connected again")
         self._quiet = False
@@ -282,11 +287,7 @@ class TcpLink(LinkTransport):
         if sock is None:
             return None
         if not self.connected:  # poll says the connection attempt has ended
-            code = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
-            if code:
-                self._failed(now_s, "connect failed", code)
-            else:
-                self._connected()
+            self._settle(sock, now_s)
             return None
         while True:
             try:
@@ -301,10 +302,24 @@ class TcpLink(LinkTransport):
                 return None
             chunk = self.splitter.feed(data)
             if chunk:
+                # Back-off starts afresh only with an autopilot that speaks MAVLink, not
+                # with one that accepts connections and drops them.
+                self._backoff_s = RECONNECT_FIRST_S
                 return chunk
+
+    def _settle(self, sock: socket.socket, now_s: float) -> None:
+        """The connection attempt has ended: connected, or failed."""
+        code = sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
+        if code:
+            self._failed(now_s, "connect failed", code)
+        else:
+            self._connected()
 
     def send(self, data: bytes, now_s: float) -> bool:
         sock = self.sock
+        if sock is not None and not self.connected and _writable(sock):
+            self._settle(sock, now_s)  # the first heartbeat need not wait for the poll
+            sock = self.sock
         if sock is None or not self.connected:
             self.counters["unsent_disconnected"] += 1
             return True

@@ -133,8 +133,12 @@ def test_a_tcp_link_hands_whole_frames_to_the_core_and_reconnects_after_a_drop(
     url = LinkUrl("tcp", "127.0.0.1", server.getsockname()[1])
     link = TcpLink(url, 0.0, log.append)
     try:
+        # The companion's first heartbeat goes out as soon as the connection is up,
+        # before the runner's poll has said so.
+        wait_until(lambda: link.send(b"hello", 0.0) and link.connected, 5, "the connection")
+        assert link.counters["unsent_disconnected"] == 0
         conn, _ = server.accept()
-        assert pump(link, 0.0) is None and link.connected  # the connection attempt ended
+        assert conn.recv(5) == b"hello"
         first, second, third = heartbeat_frames(3)
         conn.sendall(first[:5])
         assert pump(link, 0.1) is None  # half a frame: nothing for the core yet
