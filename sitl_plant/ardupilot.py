@@ -51,10 +51,11 @@ angle of attack: heading = course, pitch = flight-path angle):
   once). ALTITUDE: z is the absolute target in the frame given (GLOBAL = AMSL,
   GLOBAL_RELATIVE_ALT = above home; other frames and z = 0 or -1 DENIED; the
   same target again changes nothing), param3 the rate (0: 1000 m/s). The slew
-  is ArduPlane's (mode_guided.cpp ``update_target_altitude``): every 0.1 s the
-  altitude TECS holds is the target constrained to the *current* altitude +-
-  rate * 0.1 s, so it leads the aircraft by at most that -- a slow climb (on a
-  real SITL, +2.2 m in 20 s at 3 m/s). HEADING: param2 in [0, 360) (else
+  is ArduPlane's (mode_guided.cpp ``update_target_altitude``): every 0.1 s
+  (``NAV_PHASE_S``) the altitude TECS holds is the target constrained to the
+  *current* altitude +- rate * the time since the last command or update, so it
+  leads the aircraft by at most rate * 0.1 s -- a slow climb (on a real SITL,
+  +2.2 m in 20 s at 3 m/s). HEADING: param2 in [0, 360) (else
   DENIED, checked first), param1 0 course / 1 heading (the same here, no wind)
   / 2 cancel / else DENIED, param3 the lateral-acceleration limit
   (``max(param3, 0.05)`` m/s^2 bounds the bank). A forced roll takes priority.
@@ -99,8 +100,13 @@ GUIDED_COMMANDS = (
 )
 ATTITUDE_TARGET_TIMEOUT_S = 3.0
 """A forced roll, pitch or throttle lasts this long after its last SET_ATTITUDE_TARGET."""
-ALTITUDE_SLEW_PERIOD_S = 0.1
+NAV_PERIOD_S = 0.1
 """ArduPlane's navigation loop (10 Hz) runs the altitude slew."""
+NAV_PHASE_S = 0.05
+"""The emulated navigation loop runs at ``NAV_PHASE_S + n * NAV_PERIOD_S``: half a period
+off the 0.1 s grid, so that commands sent on that grid (a lockstep companion's at 10 Hz)
+meet it 50 ms later -- the average of a real, unsynchronised companion -- never at once
+(which would slew by nothing)."""
 ALTITUDE_RATE_UNLIMITED_M_S = 1000.0
 """GUIDED_CHANGE_ALTITUDE param3 = 0."""
 HEADING_ACCEL_MIN_M_S2 = 0.05
@@ -243,6 +249,7 @@ class ArduPlane:
         self.altitude_final_m: float | None = None
         self.altitude_rate_m_s = 0.0
         self.altitude_update_s = now_s
+        self.nav_tick = math.floor((now_s - NAV_PHASE_S) / NAV_PERIOD_S + 1e-9)
         self.heading: HeadingHold | None = None
         self.forced: dict[str, Forced] = {}
 
@@ -379,15 +386,20 @@ class ArduPlane:
             step = self.airspeed_ramp_m_s2 * self.dt_s
             error = self.airspeed_final_m_s - self.airspeed_target_m_s
             self.airspeed_target_m_s += max(-step, min(step, error))
-        if self.altitude_final_m is not None:
-            elapsed = k.time_s - self.altitude_update_s
-            if elapsed >= ALTITUDE_SLEW_PERIOD_S - 1e-9:
-                height = -k.pos_ned_m[2]
-                delta = elapsed * self.altitude_rate_m_s
-                self.height_target_m = max(
-                    height - delta, min(height + delta, self.altitude_final_m)
-                )
-                self.altitude_update_s = k.time_s
+        tick = math.floor((k.time_s - NAV_PHASE_S) / NAV_PERIOD_S + 1e-9)
+        if tick != self.nav_tick:
+            self.nav_tick = tick
+            self._slew_altitude(k)
+
+    def _slew_altitude(self, k: Kinematics) -> None:
+        """mode_guided.cpp ``update_target_altitude``: the target within the current
+        altitude +- rate * the time since the last command or update."""
+        if self.altitude_final_m is None:
+            return
+        height = -k.pos_ned_m[2]
+        delta = (k.time_s - self.altitude_update_s) * self.altitude_rate_m_s
+        self.height_target_m = max(height - delta, min(height + delta, self.altitude_final_m))
+        self.altitude_update_s = k.time_s
 
     # -- inner loop ------------------------------------------------------------------
 

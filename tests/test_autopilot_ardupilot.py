@@ -341,6 +341,18 @@ def test_the_altitude_slew_tracks_the_aircraft_so_a_rate_limited_climb_is_slow()
     assert fast > 10.0
 
 
+def test_altitude_commands_at_10_hz_on_the_step_grid_still_climb() -> None:
+    """A lockstep companion commands on the 0.1 s grid; the navigation loop meets each
+    command 50 ms later, so the slew moves the target (it would not at the same instant)."""
+    bench = ardupilot()
+    for n in range(50):
+        target = HEIGHT + 20 + 0.01 * n  # a new target each time, as a climbing slot's
+        alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
+        assert bench.command(alt, 0, 0, 0, command_int=True, z=target) == ACCEPTED
+        bench.run(0.1)
+    assert bench.height_m > HEIGHT + 15
+
+
 def test_a_climb_holds_its_target_once_there() -> None:
     bench = ardupilot()
     alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
