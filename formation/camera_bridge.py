@@ -35,8 +35,8 @@ Time bases:
   Frames are due every 1 / ``rate_hz`` of the runner's clock. Each
   vehicle's clock offset is the minimum, over its recent reports, of
   arrival time minus ``time_boot_ms`` (the report that travelled fastest);
-  its state is interpolated, or extrapolated from its last report (position
-  by velocity, angles by ATTITUDE's body rates), at the image time
+  its state is interpolated, or extrapolated from its last reports (position
+  by velocity, angles along the last two), at the image time
   ``now - latency_s`` on its own clock, and each observer's packets are
   stamped on its own ``time_boot_ms`` clock. One-way reports cannot tell a
   clock offset from a transport delay: the offset holds the fastest
@@ -153,11 +153,8 @@ class _Position:
 @dataclass(frozen=True, slots=True)
 class _Attitude:
     time_s: float
-    roll_rad: float
     pitch_rad: float
     yaw_rad: float
-    rates_rad_s: tuple[float, float, float]
-    """Body rates p, q, r."""
 
 
 @dataclass
@@ -554,10 +551,10 @@ def _attitude(msg: MavMessage) -> _Attitude | str:
     floats = tuple(float(v) for v in values)
     if not all(math.isfinite(v) for v in floats):
         return "not_finite"
-    roll, pitch, yaw, p, q, r = floats
+    roll, pitch, yaw = floats[:3]
     if abs(pitch) > math.pi / 2 + 1e-6 or abs(roll) > math.pi + 1e-6 or abs(yaw) > math.tau:
         return "out_of_range"
-    return _Attitude(int(msg.time_boot_ms) * 1e-3, roll, pitch, yaw, (p, q, r))
+    return _Attitude(int(msg.time_boot_ms) * 1e-3, pitch, yaw)
 
 
 def _position_at(
@@ -591,20 +588,15 @@ def _position_at(
 
 
 def _attitude_at(history: deque[_Attitude], time_s: float) -> tuple[float, float]:
-    """(pitch, yaw) at ``time_s``: linear between reports (yaw the short way round), the
-    first one before them, the last one turned on by its Euler rates after them."""
-    first, last = history[0], history[-1]
-    if time_s <= first.time_s:
+    """(pitch, yaw) at ``time_s``: linear through the two reports around it (yaw the
+    short way round) or, after them, on along the last two; the first one before them.
+    (The last two reports rather than ATTITUDE's body rates: whether those are in a
+    banked frame depends on who sends them -- this plant's are its velocity frame's.)"""
+    first = history[0]
+    if time_s <= first.time_s or len(history) == 1:
         return first.pitch_rad, first.yaw_rad
-    if time_s >= last.time_s:
-        dt = time_s - last.time_s
-        _p, q, r = last.rates_rad_s
-        c_roll, s_roll = math.cos(last.roll_rad), math.sin(last.roll_rad)
-        pitch_rate = q * c_roll - r * s_roll
-        yaw_rate = (q * s_roll + r * c_roll) / max(1e-6, math.cos(last.pitch_rad))
-        return last.pitch_rad + pitch_rate * dt, last.yaw_rad + yaw_rate * dt
     k = len(history) - 1
-    while history[k - 1].time_s > time_s:
+    while k > 1 and history[k - 1].time_s > time_s:
         k -= 1
     a, b = history[k - 1], history[k]
     u = (time_s - a.time_s) / (b.time_s - a.time_s)

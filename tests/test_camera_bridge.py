@@ -452,3 +452,25 @@ def test_bad_command_lines_are_one_line_and_exit_2(
     assert err.count("\n") == 1 and err.startswith("formation camera: "), err
     # A valid command line whose udp port is taken fails at the bind, before it runs.
     assert (problem or "Address already in use") in err
+
+
+def test_wall_time_base_carries_a_turning_observer_on_to_the_image_time(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path, latency_s=0.0, rate_hz=10.0)
+    bridge = CameraBridge(s, {1: LINK_A, 2: LINK_A}, time_base="wall")
+    turn_rad_s, uptime_s = 1.0, 1000.0  # the vehicle's clock reads the runner's + this
+    azimuths = {}
+    for k in range(1, 12):
+        sent = 0.1 * k - 0.05  # reports half a frame before each frame
+        t = sent + uptime_s
+        still = (0.0, 0.0, 0.0)
+        observer = report(1, t, (0.0, 0.0, 0.0), still, yaw_rad=turn_rad_s * sent - 0.5)
+        bridge.receive(LINK_A, observer + report(2, t, (10.0, 0.0, 0.0), still), sent)
+        bridge.handle_timer(0.1 * k)
+        for m in packets(bridge):
+            if m.observer_sysid == 1:
+                azimuths[round((m.time_usec / 1e6 - uptime_s) * 10)] = m.azimuth_rad
+    assert len(azimuths) >= 8
+    assert azimuths.pop(1) == pytest.approx(0.45, abs=1e-3)  # one report: held
+    for tenths, azimuth in azimuths.items():
+        # The neighbour seen from the yaw 0.05 s after the last report.
+        assert azimuth == pytest.approx(0.5 - turn_rad_s * tenths / 10, abs=1e-3), tenths
