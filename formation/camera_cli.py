@@ -24,7 +24,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=(
             "Takes each vehicle's GLOBAL_POSITION_INT and ATTITUDE, sends the companions the "
             "camera packets the plant would (its camera model and the scenario's camera "
-            "section). Runs until SIGINT or SIGTERM."
+            "section). Beside this project's plant, give the plant a scenario with "
+            "camera: {enabled: false}. Runs until SIGINT or SIGTERM; "
+            "formation/camera_bridge.py says how states and time bases are taken."
         ),
     )
     camera.add_argument("--scenario", required=True, metavar="FILE")

@@ -6,7 +6,8 @@ bridge tells the vehicles on it apart by system id:
 
 * ``udp:HOST:PORT`` binds there and listens (where a plant's ``--gcs
   udpout:`` or MAVProxy's ``--out`` sends); what the camera says goes to
-  every address heard from on it (nothing before one is);
+  every address heard from on it (the latest ``MAX_UDP_PEERS``; nothing
+  before one is);
 * ``udpout:HOST:PORT`` sends there from an ephemeral port and hears the
   answers;
 * ``tcp:HOST:PORT`` connects (as to ArduPilot SITL's 5760 + 10 * instance)
@@ -48,6 +49,10 @@ TCP_RETRY_S = 1.0
 STATS_PERIOD_S = 1.0
 MAX_TCP_PENDING = 65536
 """Bytes waiting for a slow TCP peer at most; more is dropped (counted)."""
+MAX_UDP_PEERS = 8
+"""A listening link answers the latest this many addresses it heard from."""
+READS_PER_WAKE = 64
+"""Datagrams read from one link before the others get their turn."""
 
 
 def _errno_name(code: int | None) -> str:
@@ -195,7 +200,7 @@ class _Link:
             frames = self.splitter.feed(data)
             return [frames] if frames else []
         out: list[bytes] = []
-        while True:
+        while len(out) < READS_PER_WAKE:
             try:
                 data, address = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
@@ -204,8 +209,9 @@ class _Link:
                 self.counters[f"receive_errors_{_errno_name(exc.errno)}"] += 1
                 return out
             if self.url.kind == "udp" and address not in self.peers:
-                self.peers.append(address)
+                self.peers = [*self.peers[1 - MAX_UDP_PEERS :], address]
             out.append(data)
+        return out
 
     def send(self, data: bytes, now_s: float, selector: selectors.BaseSelector) -> None:
         if self.sock is None or self.connecting or (self.url.kind == "udp" and not self.peers):
