@@ -1,8 +1,8 @@
 """The companion's MAVLink link to its autopilot, named by a URL as pymavlink names it.
 
 * ``udpout:HOST:PORT`` -- send there from an ephemeral port and take the
-  replies (what the plant and PX4 SITL answer: the address they were sent
-  from); the default, to ``network.autopilot``.
+  replies (the plant answers the address it was sent from); the default,
+  to ``network.autopilot``.
 * ``udp:HOST:PORT`` -- bind there and answer whoever sent last (pymavlink's
   and MAVProxy's ``udp:``, also spelt ``udpin:``): for an autopilot that
   sends first, as PX4 SITL's offboard link does to 14540 + instance.
@@ -10,11 +10,14 @@
 * ``tcp:HOST:PORT`` -- connect there (ArduPilot SITL serves SERIAL0 on
   5760 + 10 * instance); when the connection is refused or drops, connect
   again with back-off (``RECONNECT_FIRST_S`` doubling up to
-  ``RECONNECT_MAX_S``), each counted and logged in one line. The byte
+  ``RECONNECT_MAX_S``), each attempt counted, each outage logged in one
+  line. The byte
   stream is cut into whole frames (``mavlink_dialect.stream``) and each
   read's frames go to the core as one datagram, so the core cannot tell TCP
   from UDP: in lockstep a step's telemetry, which the plant writes at once,
-  normally arrives in one read.
+  normally arrives in one read. (Two steps' telemetry in one read happens
+  only once the plant has stopped waiting for the first of them; the core
+  then answers the later step alone, as the earlier one is missed anyway.)
 
 This is runner code: it alone of the companion touches the link's socket.
 Times are the runner's monotonic clock, given as ``now_s``.

@@ -4,15 +4,15 @@ It talks to its autopilot over the link its settings name (``link_transport``:
 by default ``udpout`` to the autopilot's link address, from an ephemeral port,
 as the autopilot answers where it was sent from; or ``udp:``, ``tcp:``),
 listens for camera packets on its camera address, and runs until SIGINT or
-SIGTERM. At exit it
-writes its counters and latency figures as JSON (``--stats``):
-``camera_to_setpoint_us`` is the time from a reference camera packet's
-arrival to the departure of the setpoint computed with it,
-``solve_time_us`` the estimator and controller's share of each step, and
+SIGTERM. At exit it writes its counters and latency figures as JSON
+(``--stats``): ``camera_to_setpoint_us`` is the time from a reference camera
+packet's arrival to the departure of the setpoint computed with it,
+``solve_time_us`` the estimator and controller's share of each step,
 ``core_time_us`` the time spent inside the companion core's calls (camera
 and telemetry datagrams in, timers, datagrams out) per setpoint: the step's
 whole computation without the sockets, the same code ``formation bench``
-times in one process.
+times in one process; ``link`` the link's URL and counters (TCP: connections,
+refusals, drops, what its stream splitter discarded).
 
 Arrival is the kernel's receive timestamp of the datagram (``SO_TIMESTAMPNS``,
 read from ``recvmsg``'s ancillary data, on CLOCK_REALTIME), compared with
