@@ -299,9 +299,9 @@ def test_the_emulated_autopilot_takes_every_message_of_its_profile_in_memory(
             for command in ("guided_change_speed", "guided_change_altitude"):
                 results = counters[command]
                 assert isinstance(results, dict)
-                assert results["sent"] >= 5 and results == {
-                    "sent": results["sent"],
-                    "accepted": results["sent"],
-                }, command
+                # every one accepted, but the last one's ACK may come after the last step
+                assert set(results) == {"sent", "accepted"}, command
+                assert results["sent"] - 1 <= results["accepted"] <= results["sent"], command
+                assert results["sent"] >= 5, command
         if own_state_source == "global":
             assert counters["global_position_stream_granted"] is True

@@ -18,8 +18,7 @@ FORMATION_STATUS is the core's, the same for every profile.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from companion.config import CompanionConfig
 from companion.engagement import ModeTarget
@@ -29,9 +28,9 @@ from mavlink_dialect.telemetry import OwnState
 Vec3 = tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class OutputStep:
-    """Everything a profile may need of one control step."""
+class OutputStep(NamedTuple):
+    """Everything a profile may need of one control step (a tuple: made every step, and
+    a frozen dataclass costs 1.6 us to build against 0.3 us)."""
 
     stamp_ms: int
     """``time_boot_ms`` of the step (the answer's stamp)."""
