@@ -89,10 +89,11 @@ class ArduPlaneEmulation(Model):
     trim_throttle_pct: float = Field(default=45.0, ge=0, le=100)
     """TRIM_THROTTLE (ArduPlane's default 45 %): a SET_ATTITUDE_TARGET thrust is applied
     only when it is above 1, as a speed target of cruise * throttle / TRIM_THROTTLE."""
-    pitch_min_deg: float = Field(default=-25.0, gt=-90, lt=0)
-    """PTCH_LIM_MIN_DEG: a forced pitch is clamped to it."""
-    pitch_max_deg: float = Field(default=20.0, gt=0, lt=90)
-    """PTCH_LIM_MAX_DEG: a forced pitch is clamped to it."""
+    pitch_min_deg: float = Field(default=-60.0, gt=-90, lt=0)
+    """PTCH_LIM_MIN_DEG (ArduPlane's default -25; wider here: the paper's case 1 descends
+    at about 35 deg): the flight-path angle TECS or a forced pitch asks for is within it."""
+    pitch_max_deg: float = Field(default=60.0, gt=0, lt=90)
+    """PTCH_LIM_MAX_DEG (ArduPlane's default 20; wider here, as ``pitch_min_deg``)."""
     loiter_radius_m: float = Field(default=60.0, gt=0)
     """WP_LOITER_RAD: the radius of LOITER, CIRCLE, RTL, AUTO and of GUIDED's waypoint
     (clockwise, as a positive WP_LOITER_RAD)."""
@@ -130,6 +131,11 @@ class Px4Emulation(Model):
     """FW_T_CLMB_MAX."""
     sink_rate_max_m_s: float = Field(default=5.0, gt=0)
     """FW_T_SINK_MAX."""
+    pitch_min_deg: float = Field(default=-60.0, gt=-90, lt=0)
+    """FW_P_LIM_MIN (PX4's default -30; wider here: the paper's case 1 descends at about
+    35 deg): TECS asks for no steeper descent."""
+    pitch_max_deg: float = Field(default=60.0, gt=0, lt=90)
+    """FW_P_LIM_MAX (PX4's default 30; wider here, as ``pitch_min_deg``)."""
 
 
 class VehicleConfig(Model):

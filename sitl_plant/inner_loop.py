@@ -14,7 +14,9 @@ the bank angle and passes time (``dt_s``) in.
 * TECS-like speed and height: the speed follows its target through a
   first-order lag (``a_x``); the climb rate asked for is the height error over
   a time constant, clipped to the climb and sink limits; the flight-path angle
-  follows ``asin(climb / V)`` through a first-order lag (``a_y = -V gammadot``).
+  follows ``asin(climb / V)``, within the pitch limits, through a first-order lag
+  (``a_y = -V gammadot``): a slow aircraft far below its target climbs at its
+  pitch limit, not vertically.
 * Lateral path following (NPFG-like look-ahead): for a path through a point
   with a course and a curvature, the desired course is the path's course plus
   ``atan(-e / L)`` (``e`` the cross-track error, positive right of the path)
@@ -167,6 +169,10 @@ class Longitudinal(Protocol):
     def climb_rate_max_m_s(self) -> float: ...
     @property
     def sink_rate_max_m_s(self) -> float: ...
+    @property
+    def pitch_min_deg(self) -> float: ...
+    @property
+    def pitch_max_deg(self) -> float: ...
 
 
 def speed_accel(v_m_s: float, target_m_s: float, tecs: Longitudinal, dt_s: float) -> float:
@@ -197,7 +203,10 @@ def height_accel(
         tecs.climb_rate_max_m_s,
         tecs.sink_rate_max_m_s,
     )
-    gamma_target = gamma_for_climb(climb, guard_m_s)
+    gamma_target = max(
+        math.radians(tecs.pitch_min_deg),
+        min(math.radians(tecs.pitch_max_deg), gamma_for_climb(climb, guard_m_s)),
+    )
     return pitch_accel(gamma_rad, gamma_target, guard_m_s, tecs.pitch_time_constant_s, dt_s)
 
 

@@ -406,8 +406,17 @@ def test_196_forces_pitch_too() -> None:
 
 
 def test_a_forced_pitch_is_clamped_to_the_pitch_limits() -> None:
-    bench = ardupilot()
+    bench = ardupilot(pitch_max_deg=20.0)
     steady(bench, 196, 0.0, 40.0, 3.0)
+    assert math.degrees(bench.state[5]) == pytest.approx(20.0, abs=0.01)
+
+
+def test_tecs_climbs_at_the_pitch_limit_when_slow_and_far_below_its_target() -> None:
+    bench = ardupilot(pitch_max_deg=20.0, climb_rate_max_m_s=50.0)
+    bench.core.state[0, 3] = 0.0  # at rest: no climb rate is possible, the pitch is bounded
+    alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
+    assert bench.command(alt, 0, 0, 0, command_int=True, z=HEIGHT + 100) == ACCEPTED
+    bench.run(3.0)
     assert math.degrees(bench.state[5]) == pytest.approx(20.0, abs=0.01)
 
 
