@@ -120,14 +120,20 @@ def assert_frames_match(
             assert abs(b.range_m - m.range_m) < range_tol_m, (stamp, pair)
             horizontal_m = m.range_m * math.cos(m.elevation_rad)
             azimuth_tol_rad = position_tol_m / horizontal_m
-            assert abs(b.azimuth_rad - m.azimuth_rad) < azimuth_tol_rad, (stamp, pair)
+            turn = math.remainder(b.azimuth_rad - m.azimuth_rad, math.tau)  # -pi is pi
+            assert abs(turn) < azimuth_tol_rad, (stamp, pair)
             assert abs(b.elevation_rad - m.elevation_rad) < position_tol_m / m.range_m, (
                 stamp,
                 pair,
             )
 
 
-def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(tmp_path: Path) -> None:
+@pytest.mark.parametrize("autopilot", ["generic", "ardupilot"])
+def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(
+    tmp_path: Path, autopilot: str
+) -> None:
+    # An emulated ArduPlane banks: its ATTITUDE has a roll, its yaw and pitch stay the
+    # velocity frame's, which is the camera's.
     # Dropouts and a blackout: which pairs a frame has, and how many random draws it
     # takes, change from frame to frame. (A narrow field of view or the minimum range would
     # too, but a pair on their edge may fall either side by GLOBAL_POSITION_INT's
@@ -138,6 +144,7 @@ def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(tmp_path: Pat
         telemetry=ALL_STREAMS_AT_100_HZ,
         camera={"dropout_probability": 0.2, "range_min_m": 0.0},
         events=[{"kind": "camera_blackout", "uav": 4, "t_s": 1.0, "duration_s": 1.0}],
+        vehicle_defaults={"autopilot": autopilot},
     )
     bridge = CameraBridge(s, {v.sysid: GCS for v in s.vehicles})
     formation = Formation(s, bridge)
