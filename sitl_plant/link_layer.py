@@ -15,7 +15,8 @@ the telemetry it was given. With a perfect downlink that is the telemetry of
 the current step; through an impaired one it is whatever was delivered this
 step -- nothing, an older step, two steps at once, a corrupted frame. The
 plant predicts the answers from what it delivered, by the lockstep contract
-of a companion: one setpoint, stamped with its ``time_boot_ms``, for every
+of a companion: one setpoint (SET_POSITION_TARGET_LOCAL_NED, or the ardupilot
+profile's SET_ATTITUDE_TARGET), stamped with its ``time_boot_ms``, for every
 delivered telemetry datagram whose LOCAL_POSITION_NED and ATTITUDE share a
 stamp that differs from the stamp it answered last, where telemetry older
 than what it already has is dropped (``AnswerPredictor``).

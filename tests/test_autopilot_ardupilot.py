@@ -37,8 +37,14 @@ FAILED = mavlink.MAV_RESULT_FAILED
 RELATIVE = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
 
 
-def config(autopilot: str = "ardupilot", mode: str = "offboard", **emulation: Any) -> PlantConfig:
+def config(
+    autopilot: str = "ardupilot",
+    mode: str = "offboard",
+    links: dict[str, Any] | None = None,
+    **emulation: Any,
+) -> PlantConfig:
     vehicle: dict[str, Any] = {
+        "links": links or {},
         "sysid": 1,
         "initial": {"pos_ned_m": (0.0, 0.0, -HEIGHT), "v_m_s": CRUISE},
         "cruise_speed_m_s": CRUISE,
@@ -497,6 +503,17 @@ def test_an_attitude_target_with_the_steps_stamp_is_the_lockstep_answer() -> Non
     assert bench.core.lockstep_pending() == [0]  # an older stamp answers nothing
     bench.send(attitude_target(bench.core.time_boot_ms, 198, 0.0))
     assert bench.core.lockstep_pending() == []
+
+
+def test_through_an_impaired_uplink_an_attitude_target_answers_when_it_arrives() -> None:
+    bench = Bench(config("ardupilot", links={"uplink": {"delay_s": 0.05}}))
+    bench.step()
+    bench.send(attitude_target(bench.core.time_boot_ms, 198, 20.0))
+    assert bench.core.lockstep_pending() == []  # answered on arrival
+    plane = bench.vehicle.ardupilot
+    assert plane is not None and "roll" not in plane.forced  # applied when delivered
+    bench.step(10)
+    assert "roll" in plane.forced
 
 
 # -- SET_POSITION_TARGET_LOCAL_NED -------------------------------------------------------
