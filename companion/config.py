@@ -165,6 +165,11 @@ class Px4Output(Model):
     horizon_s: float = Field(default=0.0, ge=0, le=5.0)
     """The setpoint is the own path predicted this far ahead under the commanded
     acceleration (0: the present state, with the acceleration as curvature)."""
+    altitude_lead_s: float | None = Field(default=None, ge=0)
+    """None: the setpoint's z is the prediction's (with ``horizon_s`` 0, the present
+    altitude: held). A number: z is the desired position's (the slot's) plus its
+    vertical rate times this, as the ``ardupilot`` profile's height target -- PX4's
+    TECS flies the setpoint's altitude, so only this lets it follow a climbing slot."""
 
 
 class CompanionNetwork(Model):

@@ -109,6 +109,15 @@ def test_px4_sends_the_predicted_path_with_position_velocity_and_acceleration() 
     assert (msg.afx, msg.afy, msg.afz) == pytest.approx(a, abs=1e-6)
 
 
+def test_px4_altitude_can_come_from_the_slot_instead_of_the_prediction() -> None:
+    profile = make_profile(config("px4", px4={"altitude_lead_s": 1.5}))
+    (msg,) = sent(profile, step(desired=(1.0, 2.0, -10.0), desired_vel=(2.0, 0.0, -0.5)))
+    assert msg.z == pytest.approx(-10.0 - 0.5 * 1.5)  # the slot's, climbing 0.5 m/s
+    assert (msg.x, msg.y) == pytest.approx((3.0, 4.0))  # the own prediction's (h = 0)
+    (lost,) = sent(profile, step(desired=None))
+    assert lost.z == pytest.approx(-12.0)  # no slot: the present altitude, held
+
+
 def test_px4_prediction_at_zero_horizon_is_the_present_state() -> None:
     assert predicted_setpoint((1, 2, 3), (4, 5, 6), (7, 8, 9), 0.0) == ((1, 2, 3), (4, 5, 6))
     assert predicted_setpoint((0, 0, 0), (1, 0, 0), (0, 2, 0), 2.0) == ((2, 4, 0), (1, 4, 0))

@@ -11,7 +11,9 @@ metres, m/s and m/s^2:
 
 with p and v the vehicle's own (telemetry), a the controller's command in NED
 (``velocity_frame_to_ned``) and h = ``px4.horizon_s``: where the commanded
-acceleration would take the UAV h from now.
+acceleration would take the UAV h from now. With ``px4.altitude_lead_s`` set,
+z is instead the desired position's down + its down rate * that lead (while
+there is a desired position; the prediction's otherwise).
 
 Where PX4 handles it: ``src/modules/mavlink/mavlink_receiver.cpp``,
 ``handle_message_set_position_target_local_ned`` (LOCAL_NED; the type_mask
@@ -65,11 +67,16 @@ class Px4Output:
     def __init__(self, config: CompanionConfig) -> None:
         self.sysid = config.sysid
         self.horizon_s = config.px4.horizon_s
+        self.altitude_lead_s = config.px4.altitude_lead_s
 
     def step_frames(self, step: OutputStep, link: MavCodec) -> list[bytes]:
         accel = step.accel_ned_m_s2
         own = step.own
         pos, vel = predicted_setpoint(own.pos_ned_m, own.vel_ned_m_s, accel, self.horizon_s)
+        lead = self.altitude_lead_s
+        slot, slot_vel = step.desired_pos_ned_m, step.desired_vel_ned_m_s
+        if lead is not None and slot is not None and slot_vel is not None:
+            pos = (pos[0], pos[1], slot[2] + slot_vel[2] * lead)
         fields = (
             step.stamp_ms,
             self.sysid,
