@@ -320,7 +320,8 @@ def test_a_tcp_port_in_use_is_one_line() -> None:
 
 # -- processes ----------------------------------------------------------------------
 
-DURATION_S = 12.0
+DURATION_S = 16.0
+"""Long enough (about 3 s of wall time here) for the visitors to come and go mid-run."""
 
 
 def truth_rows(run: Path) -> list[dict[str, str]]:
