@@ -30,7 +30,10 @@ Time bases:
   computed as soon as every awaited vehicle has reported position and
   attitude stamped >= T, from each one's history interpolated at the image
   time (positions by cubic Hermite through the velocities, angles linearly),
-  and is sent at once; ``time_usec`` is the image time on that clock.
+  and is sent at once; ``time_usec`` is the image time on that clock. Frames
+  fallen behind by more than the history keeps (``HISTORY_S``) are skipped,
+  counted. One clock is the premise: a vehicle whose clock jumps back (a
+  reboot) holds every frame until its clock is back where the frames are.
 * ``wall``: separate real-time instances, each with its own boot clock.
   Frames are due every 1 / ``rate_hz`` of the runner's clock. Each
   vehicle's clock offset is the minimum, over its recent reports, of
@@ -172,6 +175,8 @@ class _Track:
     """Its autopilot has said anything (the interval requests start then)."""
     last_report_now_s: float | None = None
     """When its last position or attitude arrived (runner's clock)."""
+    trimmed: bool = False
+    """Reports older than ``HISTORY_S`` have been dropped."""
     requested: int = 0
     """Streams whose interval was acknowledged (in ``_STREAMS`` order)."""
     next_request_now_s: float = 0.0
@@ -187,7 +192,15 @@ class _Track:
     def offset_s(self) -> float | None:
         return min(self.offsets_s) if self.offsets_s else None
 
+    @property
+    def forgotten_before_s(self) -> float:
+        """Before this stamp its states are gone from the history (-inf: none yet are)."""
+        if not self.trimmed:
+            return -math.inf
+        return max(self.positions[0].time_s, self.attitudes[0].time_s)
+
     def reset(self) -> None:
+        self.trimmed = False
         self.positions.clear()
         self.attitudes.clear()
         self.offsets_s.clear()
@@ -306,6 +319,7 @@ class CameraBridge:
         history.append(sample)  # type: ignore[arg-type]
         while history[0].time_s < sample.time_s - HISTORY_S and len(history) > 2:
             history.popleft()
+            track.trimmed = True
         track.offsets_s.append(now_s - sample.time_s)
         if track.first_time_s is None and track.reported_s is not None:
             track.first_time_s = track.reported_s
@@ -412,8 +426,13 @@ class CameraBridge:
             if any((t.reported_s or 0.0) < delivery_s - 1e-9 for t in awaited):
                 return
             image_s = max(0.0, delivery_s - self.camera.latency_s)
-            rows = [t.state_at(image_s) for t in awaited]
-            self._emit(awaited, rows, [image_s] * len(awaited), self.next_step)
+            if any(image_s < t.forgotten_before_s for t in awaited):
+                # Fallen further behind than the history reaches (a start that waited
+                # long for a vehicle): no state to show, not a made-up one.
+                self.counters["frames_skipped_no_history"] += 1
+            else:
+                rows = [t.state_at(image_s) for t in awaited]
+                self._emit(awaited, rows, [image_s] * len(awaited), self.next_step)
             self.next_step = self._frame_step_from(self.next_step + 1)
 
     def _frame_step_from(self, step: int) -> int:

@@ -481,3 +481,16 @@ def test_wall_time_base_carries_a_turning_observer_on_to_the_image_time(tmp_path
     for tenths, azimuth in azimuths.items():
         # The neighbour seen from the yaw 0.05 s after the last report.
         assert azimuth == pytest.approx(0.5 - turn_rad_s * tenths / 10, abs=1e-3), tenths
+
+
+def test_frames_behind_the_history_are_skipped_not_made_up(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path, latency_s=0.0)
+    bridge = CameraBridge(s, {1: LINK_A, 2: LINK_A})
+    # UAV 2 never reports: the first frame waits STALE_S for it, while UAV 1's clock runs
+    # 2.5 times as fast and its history forgets the start.
+    for k in range(300):
+        bridge.receive(LINK_A, report(1, 0.01 * k, (0.01 * k, 0.0, 0.0)), 0.004 * k)
+    counters = bridge.stats()["counters"]
+    skipped, frames = counters["frames_skipped_no_history"], counters["frames"]
+    assert skipped > 0 and frames > 0
+    assert skipped + frames == 300  # every step of UAV 1's clock, once
