@@ -19,6 +19,9 @@ plant camera's; course and flight-path angle taken from the quantised
 velocity (cm/s) would be off by ~0.01 rad at 1.5 m/s and undefined at
 rest, where the paper's cases start. Positions are resolved to ~1 cm by
 GLOBAL_POSITION_INT's integers; that is all the two cameras differ by.
+Where every vehicle's local origin is the scenario's ``home`` -- this
+plant's vehicles -- ``position="local"`` takes LOCAL_POSITION_NED instead
+(float32: the plant camera's geometry to ~1e-6 m), asked for in its place.
 
 Time bases:
 
@@ -101,6 +104,7 @@ import numpy as np
 
 from formation.scenario import Scenario
 from mavlink_dialect.codec import MavCodec, MavMessage
+from mavlink_dialect.config_base import HomeConfig
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID
@@ -121,10 +125,12 @@ MAX_EXTRAPOLATION_S = 0.5
 REBOOT_BACKWARDS_S = 1.0
 MAX_CATCH_UP_FRAMES = 1000
 """Shared time base: frames computed in one call at most (later ones wait for the next)."""
-_STREAMS = (
-    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE,
-)
+PositionSource = Literal["global", "local"]
+_POSITION_MESSAGE = {"global": "GLOBAL_POSITION_INT", "local": "LOCAL_POSITION_NED"}
+_POSITION_ID = {
+    "global": mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "local": mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -178,7 +184,7 @@ class _Track:
     trimmed: bool = False
     """Reports older than ``HISTORY_S`` have been dropped."""
     requested: int = 0
-    """Streams whose interval was acknowledged (in ``_STREAMS`` order)."""
+    """Streams whose interval was acknowledged (``CameraBridge.streams``, in order)."""
     next_request_now_s: float = 0.0
 
     @property
@@ -223,10 +229,17 @@ class CameraBridge:
         time_base: TimeBase = "shared",
         seed: int | None = None,
         speak_first: frozenset[str] = frozenset(),
+        position: PositionSource = "global",
     ) -> None:
         """``links``: each observed vehicle's system id -> the link it reports on;
-        ``speak_first``: the links whose vehicles get heartbeats before they are heard."""
+        ``speak_first``: the links whose vehicles get heartbeats before they are heard;
+        ``position``: positions from GLOBAL_POSITION_INT, or LOCAL_POSITION_NED."""
         self.speak_first = speak_first
+        self.position_message = _POSITION_MESSAGE[position]
+        self.streams = (_POSITION_ID[position], mavlink.MAVLINK_MSG_ID_ATTITUDE)
+        telemetry = (self.position_message, "ATTITUDE")
+        self.telemetry_types = telemetry
+        self.accepted_types = (*telemetry, "COMMAND_ACK", "HEARTBEAT")
         self.scenario = scenario
         self.camera = scenario.camera
         self.time_base: TimeBase = time_base
@@ -276,7 +289,7 @@ class CameraBridge:
 
     def _message(self, link: str, msg: MavMessage, now_s: float) -> None:
         msg_type = msg.get_type()
-        if msg_type not in ("GLOBAL_POSITION_INT", "ATTITUDE", "COMMAND_ACK", "HEARTBEAT"):
+        if msg_type not in self.accepted_types:
             return
         track = self.tracks.get(msg.get_srcSystem())
         if track is None:
@@ -288,7 +301,7 @@ class CameraBridge:
         else:
             reason = ""
         if reason or track is None:
-            if msg_type in ("GLOBAL_POSITION_INT", "ATTITUDE"):
+            if msg_type in self.telemetry_types:
                 self.refused[reason] += 1
             return
         if not track.heard:
@@ -299,9 +312,13 @@ class CameraBridge:
             return
         if msg_type == "HEARTBEAT":
             return
-        sample = (
-            _position(msg, self.scenario) if msg_type == "GLOBAL_POSITION_INT" else _attitude(msg)
-        )
+        sample: _Position | _Attitude | str
+        if msg_type == "ATTITUDE":
+            sample = _attitude(msg)
+        elif msg_type == "GLOBAL_POSITION_INT":
+            sample = _global_position(msg, self.scenario.home)
+        else:
+            sample = _local_position(msg)
         if isinstance(sample, str):
             self.refused[sample] += 1
             return
@@ -335,7 +352,7 @@ class CameraBridge:
         if (
             not for_us
             or int(msg.command) != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
-            or track.requested >= len(_STREAMS)
+            or track.requested >= len(self.streams)
         ):
             return
         if int(msg.result) == mavlink.MAV_RESULT_ACCEPTED:
@@ -351,7 +368,9 @@ class CameraBridge:
         """The runner's time at which ``handle_timer`` has something to do."""
         due = [self.next_heartbeat_now_s]
         due += [
-            t.next_request_now_s for t in self.ordered if t.heard and t.requested < len(_STREAMS)
+            t.next_request_now_s
+            for t in self.ordered
+            if t.heard and t.requested < len(self.streams)
         ]
         if self.time_base == "wall" and self.next_frame_now_s is not None:
             due.append(self.next_frame_now_s)
@@ -366,7 +385,7 @@ class CameraBridge:
         for track in self.ordered:
             if (
                 track.heard
-                and track.requested < len(_STREAMS)
+                and track.requested < len(self.streams)
                 and now_s >= track.next_request_now_s
             ):
                 track.next_request_now_s = now_s + REQUEST_RETRY_S
@@ -384,7 +403,7 @@ class CameraBridge:
             AUTOPILOT_COMPONENT_ID,
             mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
             0,
-            float(_STREAMS[track.requested]),
+            float(self.streams[track.requested]),
             interval_us,
             0.0,
             0.0,
@@ -552,17 +571,25 @@ def _heartbeat() -> MavMessage:
     )
 
 
-def _position(msg: MavMessage, scenario: Scenario) -> _Position | str:
+def _global_position(msg: MavMessage, home: HomeConfig) -> _Position | str:
     """A GLOBAL_POSITION_INT in the formation's NED frame, or why it is refused."""
     lat, lon = int(msg.lat) * 1e-7, int(msg.lon) * 1e-7
     if lat == 0 and lon == 0:
         return "no_fix"
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
         return "out_of_range"
-    home = scenario.home
     pos = geodetic_to_ned(lat, lon, int(msg.alt) * 1e-3, home.lat_deg, home.lon_deg, home.alt_m)
     vel = (int(msg.vx) * 0.01, int(msg.vy) * 0.01, int(msg.vz) * 0.01)
     return _Position(int(msg.time_boot_ms) * 1e-3, pos, vel)
+
+
+def _local_position(msg: MavMessage) -> _Position | str:
+    """A LOCAL_POSITION_NED, taken to be in the formation's NED frame, or why it is refused."""
+    values = tuple(float(v) for v in (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))
+    if not all(math.isfinite(v) for v in values):
+        return "not_finite"
+    x, y, z, vx, vy, vz = values
+    return _Position(int(msg.time_boot_ms) * 1e-3, (x, y, z), (vx, vy, vz))
 
 
 def _attitude(msg: MavMessage) -> _Attitude | str:

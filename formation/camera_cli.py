@@ -44,6 +44,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="shared: one time_boot_ms clock for all (this plant, lockstep); "
         "wall: separate real-time vehicles, each clock's offset estimated",
     )
+    camera.add_argument(
+        "--position",
+        choices=("global", "local"),
+        default="global",
+        help="global: GLOBAL_POSITION_INT around the scenario's home (any fleet); local: "
+        "LOCAL_POSITION_NED, where every vehicle's origin is home (this project's plant)",
+    )
     camera.add_argument("--stats", metavar="FILE", help="counters as JSON (each second, at exit)")
     camera.add_argument("--seed", type=int, help="override the scenario's seed")
     camera.set_defaults(func=run)
@@ -85,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--vehicle {sysid}: {args.scenario} has no UAV {sysid}") from None
     urls = [parse_link_url(url) for url in sorted(set(links.values()))]
     speak_first = frozenset(url.text for url in urls if url.kind == "udpout")
-    bridge = CameraBridge(scenario, links, args.time_base, args.seed, speak_first)
+    bridge = CameraBridge(scenario, links, args.time_base, args.seed, speak_first, args.position)
     stats = Path(args.stats) if args.stats else None
     try:
         return CameraRunner(bridge, urls, stats).run()

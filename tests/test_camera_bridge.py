@@ -494,3 +494,16 @@ def test_frames_behind_the_history_are_skipped_not_made_up(tmp_path: Path) -> No
     skipped, frames = counters["frames_skipped_no_history"], counters["frames"]
     assert skipped > 0 and frames > 0
     assert skipped + frames == 300  # every step of UAV 1's clock, once
+
+
+def test_local_positions_give_the_plant_cameras_frames_to_float32(tmp_path: Path) -> None:
+    streams = {"gcs": {**ALL_STREAMS_AT_100_HZ["gcs"], "local_position_ned": 100.0}}
+    s = scenario(tmp_path, telemetry=streams, camera={"dropout_probability": 0.2})
+    bridge = CameraBridge(s, {v.sysid: GCS for v in s.vehicles}, position="local")
+    formation = Formation(s, bridge, answer_bridge=True)
+    formation.run(300)
+    assert len(formation.plant_frames) > 250
+    assert_frames_match(formation.plant_frames, formation.bridge_frames, 1e-4, 1e-4)
+    stats = bridge.stats()
+    assert stats["counters"]["intervals_accepted"] == 8  # LOCAL_POSITION_NED and ATTITUDE
+    assert stats["telemetry_refused"] == {}
