@@ -19,8 +19,9 @@ angle of attack: heading = course, pitch = flight-path angle):
     ``loiter_radius_m`` (WP_LOITER_RAD) about where the mode was entered, at
     the cruise speed and the height it was entered at;
   - RTL: the same circle about home;
-  - GUIDED: the guided waypoint -- that circle about where GUIDED was entered,
-    at its altitude (moved by the altitude commands), at the airspeed target
+  - GUIDED: the guided waypoint -- that circle about where GUIDED was entered
+    or the last DO_REPOSITION, at its altitude (moved by the altitude
+    commands and setpoints), at the airspeed target
     (cruise at entry); what the companion forces overrides it.
 
   Entering any mode clears the forced axes, the heading and the altitude slew,
@@ -43,6 +44,9 @@ angle of attack: heading = course, pitch = flight-path angle):
   only, and only z: the guided waypoint's altitude changes by -z ("Change alt
   to"); the type_mask is not read. Anything else is ignored, counted by cause:
   an acceleration-only setpoint (3135, LOCAL_NED) does nothing here.
+* MAV_CMD_DO_REPOSITION (COMMAND_INT only) moves the guided waypoint: the
+  loiter's centre, altitude, radius (param3 > 0) and direction (param4 non-zero
+  counter-clockwise); param2 bit 0 switches to GUIDED, else it FAILED outside.
 * MAV_CMD_GUIDED_CHANGE_SPEED / _ALTITUDE / _HEADING (ardupilotmega.xml
   43000-43002) in COMMAND_INT, and in COMMAND_LONG through ArduPilot's
   long-to-int conversion (frame GLOBAL_RELATIVE_ALT, z = param7). FAILED
@@ -80,7 +84,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from mavlink_dialect.codec import MavMessage
+from mavlink_dialect.config_base import HomeConfig
 from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.modes import PlaneMode
 from sitl_plant import inner_loop
 from sitl_plant.config import ArduPlaneEmulation
@@ -124,6 +130,13 @@ FAILED = int(mavlink.MAV_RESULT_FAILED)
 
 RELATIVE_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,)
 AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL,)
+"""GUIDED_CHANGE_ALTITUDE's frames."""
+REPOSITION_RELATIVE_FRAMES = (
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+)
+REPOSITION_AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+"""DO_REPOSITION's frames (no terrain here)."""
 
 
 class Flies(enum.Enum):
@@ -214,14 +227,14 @@ class ArduPlane:
     def __init__(
         self,
         emulation: ArduPlaneEmulation,
-        home_alt_m: float,
+        home: HomeConfig,
         dt_s: float,
         ignored: Counter[str],
         expiries: Counter[str],
         say: Callable[[str], None],
     ) -> None:
         self.emu = emulation
-        self.home_alt_m = home_alt_m
+        self.home = home
         self.dt_s = dt_s
         self.ignored = ignored
         self.expiries = expiries
@@ -241,6 +254,8 @@ class ArduPlane:
         self, center_ne_m: tuple[float, float], height_m: float, cruise_m_s: float, now_s: float
     ) -> None:
         self.center_ne_m = center_ne_m
+        self.loiter_radius_m = self.emu.loiter_radius_m
+        self.loiter_clockwise = True
         self.height_target_m = height_m
         """Above home: the guided waypoint's (or the loiter's) altitude."""
         self.airspeed_target_m_s = cruise_m_s
@@ -350,7 +365,7 @@ class ArduPlane:
         if frame in RELATIVE_FRAMES:
             target = z
         elif frame in AMSL_FRAMES:
-            target = z - self.home_alt_m
+            target = z - self.home.alt_m
         else:
             return DENIED
         if self.altitude_final_m is not None and math.isclose(target, self.altitude_final_m):
@@ -372,6 +387,46 @@ class ArduPlane:
         accel = accel_m_s2 if math.isfinite(accel_m_s2) else 0.0
         limit = math.atan(max(accel, HEADING_ACCEL_MIN_M_S2) / inner_loop.G_M_S2)
         self.heading = HeadingHold(math.radians(heading_deg), limit)
+        return ACCEPTED
+
+    def reposition(
+        self,
+        params: tuple[float, float, float, float],
+        frame: int,
+        lat_e7: int,
+        lon_e7: int,
+        z: float,
+        k: Kinematics,
+        cruise_m_s: float,
+    ) -> int:
+        """MAV_CMD_DO_REPOSITION in COMMAND_INT (GCS_MAVLink_Plane.cpp
+        ``handle_command_int_do_reposition``): param2 bit 0 switches to GUIDED (else it
+        FAILED outside GUIDED), param3 > 0 the loiter radius, param4 non-zero counter-
+        clockwise; the guided waypoint moves there (no position, or an unknown frame: DENIED)."""
+        _, flags, radius_m, ccw = params
+        if (lat_e7, lon_e7) == (0, 0) or abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
+            return DENIED
+        if frame in REPOSITION_RELATIVE_FRAMES:
+            height = z
+        elif frame in REPOSITION_AMSL_FRAMES:
+            height = z - self.home.alt_m
+        else:
+            return DENIED
+        change_mode = math.isfinite(flags) and int(flags) & 1
+        if not change_mode and not self.guided:
+            return FAILED
+        if not self.guided:
+            self.enter(PlaneMode.GUIDED, k, cruise_m_s)
+        home = self.home
+        north, east, _ = geodetic_to_ned(
+            lat_e7 * 1e-7, lon_e7 * 1e-7, home.alt_m, home.lat_deg, home.lon_deg, home.alt_m
+        )
+        self.center_ne_m = (north, east)
+        self.height_target_m = height
+        self.altitude_final_m = None
+        if math.isfinite(radius_m) and radius_m > 0:
+            self.loiter_radius_m = radius_m
+            self.loiter_clockwise = not (math.isfinite(ccw) and ccw != 0)
         return ACCEPTED
 
     # -- time ----------------------------------------------------------------------
@@ -418,7 +473,7 @@ class ArduPlane:
             return inner_loop.bank_for_lateral_accel(a_lat, min(limit, self.heading.bank_limit_rad))
         pos = (k.pos_ned_m[0], k.pos_ned_m[1])
         path = inner_loop.circle_path(
-            self.center_ne_m, self.emu.loiter_radius_m, True, pos, k.chi_rad
+            self.center_ne_m, self.loiter_radius_m, self.loiter_clockwise, pos, k.chi_rad
         )
         a_lat = inner_loop.path_lateral_accel(path, pos, k.chi_rad, guard_m_s, gains)
         return inner_loop.bank_for_lateral_accel(a_lat, limit)

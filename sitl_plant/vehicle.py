@@ -125,7 +125,7 @@ class Vehicle:
         if self.kind == "ardupilot":
             self.ardupilot = ArduPlane(
                 config.ardupilot,
-                plant.home.alt_m,
+                plant.home,
                 plant.dt_s,
                 self.counters.ignored,
                 self.counters.attitude_target_expiries,
@@ -328,13 +328,9 @@ class Vehicle:
         """Handle a COMMAND_LONG or COMMAND_INT addressed to this vehicle; always ACK."""
         cmd = int(msg.command)
         params = (msg.param1, msg.param2, msg.param3, msg.param4)
-        if self.ardupilot is not None and cmd in ardupilot.GUIDED_COMMANDS:
-            # COMMAND_LONG reaches them through ArduPilot's long-to-int conversion
-            long = msg.get_type() == "COMMAND_LONG"
-            frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT if long else int(msg.frame)
-            z = float(msg.param7 if long else msg.z)
-            result = self.ardupilot.command(cmd, (msg.param1, msg.param2, msg.param3), frame, z, k)
-            follow_up = None
+        plane = self._plane_command(msg, k) if self.ardupilot is not None else None
+        if plane is not None:
+            result, follow_up = plane, None
         else:
             result, follow_up = self._command_result(cmd, params, link, k)
         self.counters.commands[f"{cmd}:{result}"] += 1
@@ -344,6 +340,25 @@ class Vehicle:
         self.outbox.append((link, ack))
         if follow_up is not None:
             self.outbox.append((link, follow_up))
+
+    def _plane_command(self, msg: MavMessage, k: Kinematics) -> int | None:
+        """The result of a command only ArduPlane has; None for the others."""
+        assert self.ardupilot is not None
+        cmd, long = int(msg.command), msg.get_type() == "COMMAND_LONG"
+        if cmd in ardupilot.GUIDED_COMMANDS:
+            # COMMAND_LONG reaches them through ArduPilot's long-to-int conversion
+            frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT if long else int(msg.frame)
+            z = float(msg.param7 if long else msg.z)
+            return self.ardupilot.command(cmd, (msg.param1, msg.param2, msg.param3), frame, z, k)
+        if cmd != mavlink.MAV_CMD_DO_REPOSITION:
+            return None
+        if long:
+            return int(mavlink.MAV_RESULT_UNSUPPORTED)  # ArduPlane takes it as COMMAND_INT only
+        params = (msg.param1, msg.param2, msg.param3, msg.param4)
+        position = (int(msg.frame), int(msg.x), int(msg.y), float(msg.z))
+        result = self.ardupilot.reposition(params, *position, k, self.params.cruise_speed_m_s)
+        self.flight = replace(self.flight, mode=self.ardupilot.mode)
+        return result
 
     def _command_result(
         self, cmd: int, params: tuple[float, float, float, float], link: Link, k: Kinematics

@@ -14,6 +14,7 @@ import pytest
 
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.geodesy import ned_to_geodetic
 from mavlink_dialect.modes import PlaneMode
 from mavlink_dialect.setpoint import accel_setpoint_message
 from sitl_plant.ardupilot import (
@@ -364,6 +365,37 @@ def test_a_climb_holds_its_target_once_there() -> None:
     alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
     assert bench.command(alt, 0, 0, 0, command_int=True, z=60.0) == ACCEPTED
     bench.run(20.0)
+    assert bench.height_m == pytest.approx(60.0, abs=0.05)
+
+
+def reposition(bench: Bench, north_m: float, east_m: float, height_m: float, *params: float) -> int:
+    """DO_REPOSITION (COMMAND_INT, GLOBAL_RELATIVE_ALT_INT) to a point of the NED frame."""
+    home = bench.core.config.home
+    lat, lon, _ = ned_to_geodetic((north_m, east_m, 0.0), home.lat_deg, home.lon_deg, 0.0)
+    p = (*params, 0.0, 0.0, 0.0, 0.0)[:4]
+    msg = mavlink.MAVLink_command_int_message(
+        1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_DO_REPOSITION,
+        0, 0, *p, round(lat * 1e7), round(lon * 1e7), height_m,
+    )  # fmt: skip
+    bench.take("COMMAND_ACK")
+    bench.send(msg)
+    (ack,) = bench.take("COMMAND_ACK")
+    return int(ack.result)
+
+
+def test_do_reposition_moves_the_guided_loiter_and_can_switch_to_guided() -> None:
+    bench = ardupilot("posctl")
+    assert reposition(bench, 500.0, 0.0, 60.0) == FAILED  # not in GUIDED, no mode-change bit
+    assert reposition(bench, 500.0, 0.0, 60.0, -1, 1, 100.0) == ACCEPTED
+    assert bench.vehicle.flight.mode is PlaneMode.GUIDED
+    long = mavlink.MAVLink_command_long_message(
+        1, 1, mavlink.MAV_CMD_DO_REPOSITION, 0, -1, 1, 0, 0, 0, 0, 0
+    )
+    bench.send(long)
+    assert bench.take("COMMAND_ACK")[-1].result == mavlink.MAV_RESULT_UNSUPPORTED
+    bench.run(120.0)
+    x, y = bench.state[:2]
+    assert math.hypot(x - 500.0, y) == pytest.approx(100.0, abs=1.0)
     assert bench.height_m == pytest.approx(60.0, abs=0.05)
 
 
