@@ -12,7 +12,8 @@ State of each vehicle. Position and velocity come from GLOBAL_POSITION_INT
 scenario's ``home`` (``mavlink_dialect.geodesy``): separate SITL instances
 have separate local origins, the geodetic position is common to all. The
 camera frame is ATTITUDE's yaw and pitch (the body frame: a camera is
-mounted on the airframe; roll is left out, as in the plant's model). The
+mounted on the airframe; roll is left out: the plant's model is
+roll-stabilised, and its emulated autopilots' bank is ATTITUDE's roll). The
 plant's ATTITUDE is its velocity frame -- yaw = course chi, pitch =
 flight-path angle gamma, exactly, to float32 -- so the geometry is the
 plant camera's; course and flight-path angle taken from the quantised
@@ -56,9 +57,10 @@ sends a step's telemetry to the companions and to this camera at once, so
 the frame of a step reaches a companion after that step's telemetry, not
 before it as the plant's own camera's does; the companion keeps it until
 telemetry covers its image time and uses it at the next step (one step
-more of latency). Whether a frame comes before or after the companion's
-answer to the next step depends on the scheduler: such runs are close to,
-not byte for byte, the plant-camera run (tests/test_camera_process.py).
+more of latency). Whether it is there before the next step's telemetry
+depends on the scheduler: such runs are close to, not byte for byte, the
+plant-camera run (case 1, 20 s: formation RMS over the last 10 s 0.035-0.036
+m against 0.0345 m; tests/test_camera_process.py).
 
 The scenario's camera blackouts (``events:``) blind an observer at the steps
 the plant's camera would be blind, in the shared time base (in the wall one
@@ -66,14 +68,14 @@ simulation time means nothing). Not mirrored: the camera channel's
 impairment (``links``), which is the plant's link model.
 
 Awaited vehicles: those heard from (both messages) whose last report
-arrived within ``stale_s`` of the runner's clock; a silent one is left out
+arrived within ``STALE_S`` of the runner's clock; a silent one is left out
 of the frames -- neither seen nor seeing -- until it reports again, so one
 dead link does not stop every camera. The first frame waits for every
 vehicle, or ``STALE_S`` after the first report for those that have reported
 by then; it is the first frame time at or after their first reports.
 
 Requests: once a vehicle is heard, it is asked with
-MAV_CMD_SET_MESSAGE_INTERVAL for GLOBAL_POSITION_INT, then ATTITUDE, at the
+MAV_CMD_SET_MESSAGE_INTERVAL for its position message, then ATTITUDE, at the
 camera rate, each retried every ``REQUEST_RETRY_S`` until acknowledged (one
 at a time: COMMAND_ACK does not say which message it was for). A HEARTBEAT
 (MAV_TYPE_CAMERA) goes to every vehicle once a second, from the vehicle's
