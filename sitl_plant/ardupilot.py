@@ -362,11 +362,8 @@ class ArduPlane:
     def _change_altitude(self, frame: int, z: float, rate_m_s: float, k: Kinematics) -> int:
         if not math.isfinite(z) or z in (0.0, -1.0):
             return DENIED
-        if frame in RELATIVE_FRAMES:
-            target = z
-        elif frame in AMSL_FRAMES:
-            target = z - self.home.alt_m
-        else:
+        target = self._above_home(frame, z, RELATIVE_FRAMES, AMSL_FRAMES)
+        if target is None:
             return DENIED
         if self.altitude_final_m is not None and math.isclose(target, self.altitude_final_m):
             return ACCEPTED  # already on its way there: nothing restarts
@@ -375,6 +372,16 @@ class ArduPlane:
         self.altitude_rate_m_s = ALTITUDE_RATE_UNLIMITED_M_S if fast else rate_m_s
         self.altitude_update_s = k.time_s
         return ACCEPTED
+
+    def _above_home(
+        self, frame: int, z_m: float, relative: tuple[int, ...], amsl: tuple[int, ...]
+    ) -> float | None:
+        """An altitude in ``frame`` as the height above home; None for another frame."""
+        if frame in relative:
+            return z_m
+        if frame in amsl:
+            return z_m - self.home.alt_m
+        return None
 
     def _change_heading(self, heading_type: float, heading_deg: float, accel_m_s2: float) -> int:
         if not 0.0 <= heading_deg < 360.0:
@@ -406,11 +413,8 @@ class ArduPlane:
         _, flags, radius_m, ccw = params
         if (lat_e7, lon_e7) == (0, 0) or abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
             return DENIED
-        if frame in REPOSITION_RELATIVE_FRAMES:
-            height = z
-        elif frame in REPOSITION_AMSL_FRAMES:
-            height = z - self.home.alt_m
-        else:
+        height = self._above_home(frame, z, REPOSITION_RELATIVE_FRAMES, REPOSITION_AMSL_FRAMES)
+        if height is None:
             return DENIED
         change_mode = math.isfinite(flags) and int(flags) & 1
         if not change_mode and not self.guided:
