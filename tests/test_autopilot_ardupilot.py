@@ -301,6 +301,15 @@ def test_guided_change_heading_turns_onto_the_course_within_the_lateral_accel_li
     assert peak > 0.9 * math.atan(3.0 / G_M_S2)
 
 
+def test_a_forced_roll_takes_priority_over_the_heading_until_it_expires() -> None:
+    bench = ardupilot()
+    assert bench.command(MAV_CMD_GUIDED_CHANGE_HEADING, 0, 90, 5.0, command_int=True) == ACCEPTED
+    steady(bench, 198, 0.0, 0.0, 2.0)  # wings level, forced
+    assert abs(math.degrees(bench.state[4])) < 1e-6
+    bench.run(20.0)  # the roll expires after 3 s: the heading hold turns onto 90 deg
+    assert math.degrees(bench.state[4]) == pytest.approx(90.0, abs=0.5)
+
+
 def test_guided_change_altitude_results() -> None:
     bench = ardupilot()
     alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE

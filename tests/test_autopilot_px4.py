@@ -7,6 +7,7 @@ rate ignored), sent on the companion link of a ``PlantCore`` in simulation time.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Any
 
@@ -199,6 +200,42 @@ def test_fw_r_lim_clamps_the_bank_and_is_a_parameter() -> None:
 
     bench.run(5.0, send)
     assert math.degrees(peak) == pytest.approx(20.0, abs=0.01)
+
+
+def test_the_path_law_is_a_second_order_loop_of_the_configured_period_and_damping() -> None:
+    """Linearised, the cross-track error obeys e'' + e'/T + V e/(L T) = 0 with the natural
+    period ``path_period_s`` and damping ``path_damping`` (sitl_plant/inner_loop.py): with an
+    almost instant roll, a small offset oscillates with the damped period P / sqrt(1 - z^2)."""
+    period_s, damping = 4.0, 0.2
+    bench = px4(path_period_s=period_s, path_damping=damping, roll_time_constant_s=1e-3)
+    bench.core.state[0, 1] = 1.0
+    crossings: list[float] = []
+    last = bench.state[1]
+
+    def send() -> None:
+        nonlocal last
+        y = bench.state[1]
+        if (y > 0) != (last > 0):
+            crossings.append(bench.core.time_s)
+        last = y
+        bench.send(path_setpoint(bench.core.time_boot_ms, (0.0, 0.0, -HEIGHT), (1.0, 0.0, 0.0)))
+
+    bench.run(12.0, send)
+    half_periods = [b - a for a, b in itertools.pairwise(crossings)]
+    assert len(half_periods) >= 3
+    damped = period_s / math.sqrt(1 - damping**2)
+    for half in half_periods:
+        assert 2 * half == pytest.approx(damped, rel=0.02)
+
+
+def test_body_ned_velocity_is_rotated_by_the_heading() -> None:
+    bench = px4()
+    bench.core.state[0, 4] = math.pi / 2  # flying east (the vehicle sees it from the next step)
+    bench.step(2)
+    body = mavlink.MAV_FRAME_BODY_NED
+    bench.send(path_setpoint(0, (0.0, 0.0, -HEIGHT), (1.0, 0.0, 0.0), frame=body))
+    setpoint = bench.vehicle.px4.setpoint if bench.vehicle.px4 else None
+    assert setpoint is not None and setpoint.course_rad == pytest.approx(math.pi / 2, abs=1e-3)
 
 
 def test_the_generic_vehicle_still_takes_only_3135() -> None:
