@@ -411,7 +411,8 @@ class ArduPlane:
         FAILED outside GUIDED), param3 > 0 the loiter radius, param4 non-zero counter-
         clockwise; the guided waypoint moves there (no position, or an unknown frame: DENIED)."""
         _, flags, radius_m, ccw = params
-        if (lat_e7, lon_e7) == (0, 0) or abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000:
+        outside = abs(lat_e7) > 900_000_000 or abs(lon_e7) > 1_800_000_000
+        if not math.isfinite(z) or (lat_e7, lon_e7) == (0, 0) or outside:
             return DENIED
         height = self._above_home(frame, z, REPOSITION_RELATIVE_FRAMES, REPOSITION_AMSL_FRAMES)
         if height is None:
@@ -490,7 +491,7 @@ class ArduPlane:
         flies = MODES[self.mode]
         speed_target = self.airspeed_target_m_s if flies is Flies.GUIDED else cruise_m_s
         throttle = self.forced.get("throttle") if flies is Flies.GUIDED else None
-        if throttle is not None:
+        if throttle is not None and self.trim_throttle_pct > 1:
             speed_target = cruise_m_s * throttle.value / self.trim_throttle_pct
         a_x = inner_loop.speed_accel(k.speed_m_s, speed_target, self.tecs, dt)
         pitch = self.forced.get("pitch") if flies is Flies.GUIDED else None

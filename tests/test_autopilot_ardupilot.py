@@ -408,6 +408,18 @@ def test_do_reposition_moves_the_guided_loiter_and_can_switch_to_guided() -> Non
     assert bench.height_m == pytest.approx(60.0, abs=0.05)
 
 
+def test_a_reposition_without_a_finite_altitude_or_a_position_is_denied() -> None:
+    bench = ardupilot()
+    assert reposition(bench, 500.0, 0.0, math.nan) == DENIED
+    relative = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    no_position = bench.command(  # x = y = 0: lat = lon = 0
+        mavlink.MAV_CMD_DO_REPOSITION, -1, 1, 0, 0, command_int=True, frame=relative, z=60.0
+    )
+    assert no_position == DENIED
+    plane = bench.vehicle.ardupilot
+    assert plane is not None and plane.center_ne_m == (0.0, 0.0)
+
+
 # -- SET_ATTITUDE_TARGET -------------------------------------------------------------
 
 
@@ -482,6 +494,15 @@ def test_attitude_targets_outside_guided_are_ignored_and_counted() -> None:
     assert bench.roll_rad == 0.0
     assert bench.vehicle.counters.ignored == {"set_attitude_target:not_guided": 200}
     assert bench.vehicle.counters.attitude_targets_accepted == 0
+
+
+def test_an_attitude_target_without_a_finite_quaternion_is_ignored_and_counted() -> None:
+    bench = ardupilot()
+    for q in ((math.nan, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (1.0, math.inf, 0.0, 0.0)):
+        bench.send(mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 198, q, 0, 0, 0, 0.5))
+    assert bench.vehicle.counters.ignored == {"set_attitude_target:bad_quaternion": 3}
+    plane = bench.vehicle.ardupilot
+    assert plane is not None and plane.forced == {}
 
 
 def test_yaw_goes_to_the_rudder_and_thrust_follows_trim_throttle() -> None:

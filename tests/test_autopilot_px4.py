@@ -11,6 +11,7 @@ import itertools
 import math
 from typing import Any
 
+import numpy as np
 import pytest
 
 from mavlink_dialect.generated import formation as mavlink
@@ -245,3 +246,50 @@ def test_the_generic_vehicle_still_takes_only_3135() -> None:
     counters = bench.vehicle.counters
     assert counters.setpoints_refused == {"unsupported_type_mask": 1}
     assert counters.setpoints_accepted == 1
+
+
+SPECIAL = (math.nan, math.inf, -math.inf, 0.0, -1.0, 1e30, -1e30)
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_whatever_a_peer_sends_every_command_is_acked_and_the_state_stays_finite(
+    autopilot: str,
+) -> None:
+    rng = np.random.default_rng(7)
+    bench = Bench(config(autopilot, "offboard"))
+    commands = (43000, 43001, 43002, 192, 176, 178)
+
+    def value() -> float:
+        return float(rng.choice(SPECIAL)) if rng.random() < 0.3 else float(rng.normal(0, 100))
+
+    for n in range(400):
+        kind = n % 4
+        if kind == 0:
+            q = [value() for _ in range(4)]
+            msg = mavlink.MAVLink_set_attitude_target_message(
+                0, 1, 1, int(rng.integers(0, 256)), q, 0.0, 0.0, 0.0, value()
+            )
+        elif kind == 1:
+            fields = [value() for _ in range(11)]
+            frame, mask = int(rng.choice([0, 1, 7, 8, 9])), int(rng.integers(0, 4096))
+            msg = mavlink.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, frame, mask, *fields
+            )
+        elif kind == 2:
+            cmd = int(rng.choice(commands))
+            x, y = (int(v) for v in rng.integers(-(2**31), 2**31 - 1, 2))
+            frame = int(rng.choice([0, 1, 3, 5, 6, 10]))
+            p = [value() for _ in range(4)]
+            msg = mavlink.MAVLink_command_int_message(1, 1, frame, cmd, 0, 0, *p, x, y, value())
+        else:
+            msg = mavlink.MAVLink_set_mode_message(
+                1, int(rng.integers(0, 256)), int(rng.integers(0, 20))
+            )
+        bench.take("COMMAND_ACK")
+        bench.send(msg)
+        bench.step()
+        if kind == 2:
+            (ack,) = bench.take("COMMAND_ACK")
+            assert ack.command == msg.command
+    assert np.isfinite(bench.core.state).all()
+    assert all(math.isfinite(a) for a in bench.vehicle.bank)
