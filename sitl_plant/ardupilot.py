@@ -26,7 +26,7 @@ angle of attack: heading = course, pitch = flight-path angle):
 
   Entering any mode clears the forced axes, the heading and the altitude slew,
   and the airspeed target goes back to the cruise speed (mode.cpp
-  ``Mode::enter``). Boot: the scenario's ``posctl`` is FBWA, ``offboard`` is
+  ``Mode::enter``); asking for the mode it is in changes nothing. Boot: the scenario's ``posctl`` is FBWA, ``offboard`` is
   GUIDED.
 * SET_ATTITUDE_TARGET, GUIDED only (elsewhere ignored and counted). The
   type_mask is inverted (``mask ^ 0xFF``); ``attitude_mask = inverted &
@@ -276,12 +276,14 @@ class ArduPlane:
         self._reset(center, -k.pos_ned_m[2], cruise_m_s, k.time_s)
 
     def set_mode(self, base_mode: int, number: int, k: Kinematics, cruise_m_s: float) -> int:
-        """DO_SET_MODE / SET_MODE (GCS_Common.cpp ``_set_mode_common``)."""
+        """DO_SET_MODE / SET_MODE (GCS_Common.cpp ``_set_mode_common``); the mode it is in
+        already is accepted and not entered again (Plane::set_mode)."""
         if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return DENIED
         if number not in MODES:
             return FAILED
-        self.enter(PlaneMode(number), k, cruise_m_s)
+        if number != self.mode:
+            self.enter(PlaneMode(number), k, cruise_m_s)
         return ACCEPTED
 
     @property

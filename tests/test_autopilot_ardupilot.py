@@ -217,6 +217,18 @@ def test_do_set_mode_fails_for_a_mode_it_has_not_and_is_denied_without_the_custo
     assert counted[f"{mavlink.MAV_CMD_DO_SET_MODE}:{FAILED}"] == 2
 
 
+def test_asking_for_guided_again_keeps_the_guided_state() -> None:
+    bench = ardupilot()
+    assert bench.command(MAV_CMD_GUIDED_CHANGE_SPEED, 0, 24, 0, command_int=True) == ACCEPTED
+    flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert bench.command(mavlink.MAV_CMD_DO_SET_MODE, flag, int(PlaneMode.GUIDED)) == ACCEPTED
+    plane = bench.vehicle.ardupilot
+    assert plane is not None and plane.airspeed_target_m_s == 24.0
+    assert bench.command(mavlink.MAV_CMD_DO_SET_MODE, flag, int(PlaneMode.LOITER)) == ACCEPTED
+    assert bench.command(mavlink.MAV_CMD_DO_SET_MODE, flag, int(PlaneMode.GUIDED)) == ACCEPTED
+    assert plane.airspeed_target_m_s == CRUISE  # entering a mode resets it
+
+
 def test_set_mode_message_is_answered_by_a_command_ack_of_command_11() -> None:
     bench = ardupilot()
     flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
