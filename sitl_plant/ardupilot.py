@@ -26,8 +26,8 @@ angle of attack: heading = course, pitch = flight-path angle):
 
   Entering any mode clears the forced axes, the heading and the altitude slew,
   and the airspeed target goes back to the cruise speed (mode.cpp
-  ``Mode::enter``); asking for the mode it is in changes nothing. Boot: the scenario's ``posctl`` is FBWA, ``offboard`` is
-  GUIDED.
+  ``Mode::enter``); asking for the mode it is in changes nothing. Boot: the
+  scenario's ``posctl`` is FBWA, ``offboard`` is GUIDED.
 * SET_ATTITUDE_TARGET, GUIDED only (elsewhere ignored and counted). The
   type_mask is inverted (``mask ^ 0xFF``); ``attitude_mask = inverted &
   0b10000111``; roll is forced if ``attitude_mask & 0b10000001`` or
