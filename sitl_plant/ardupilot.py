@@ -455,11 +455,15 @@ class ArduPlane:
 
     def _slew_altitude(self, k: Kinematics) -> None:
         """mode_guided.cpp ``update_target_altitude``: the target within the current
-        altitude +- rate * the time since the last command or update."""
+        altitude +- rate * the time since the last command or update. In ArduPlane the
+        task runs at least one main-loop pass after the message handler that took a
+        command, never in the same instant; here a command and a tick can share a step,
+        so the interval is at least one step (else a command stream in phase with the
+        ticks would pin the target to the current altitude for good)."""
         if self.altitude_final_m is None:
             return
         height = -k.pos_ned_m[2]
-        delta = (k.time_s - self.altitude_update_s) * self.altitude_rate_m_s
+        delta = max(k.time_s - self.altitude_update_s, self.dt_s) * self.altitude_rate_m_s
         self.height_target_m = max(height - delta, min(height + delta, self.altitude_final_m))
         self.altitude_update_s = k.time_s
 

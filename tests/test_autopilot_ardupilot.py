@@ -381,6 +381,20 @@ def test_altitude_commands_at_10_hz_on_the_step_grid_still_climb() -> None:
     assert bench.height_m > HEIGHT + 15
 
 
+def test_altitude_commands_on_the_navigation_ticks_still_climb() -> None:
+    """Commands that land on the very step of each navigation tick: in ArduPlane the slew
+    runs at least a main-loop pass after the handler, so the target still moves (an
+    emulation that measured a zero interval pinned it to the aircraft for good)."""
+    bench = ardupilot()
+    bench.run(0.05)  # the ticks are at 0.05 s + n * 0.1 s
+    for n in range(50):
+        target = HEIGHT + 20 + 0.01 * n
+        alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
+        assert bench.command(alt, 0, 0, 0, command_int=True, z=target) == ACCEPTED
+        bench.run(0.1)
+    assert bench.height_m > HEIGHT + 15
+
+
 def test_a_climb_holds_its_target_once_there() -> None:
     bench = ardupilot()
     alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
