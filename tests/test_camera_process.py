@@ -20,7 +20,7 @@ from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import CAMERA_COMPONENT_ID
-from tests.support.ports import free_udp_block
+from tests.support.ports import free_port_block, free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
 from tests.test_camera_bridge import report
@@ -28,15 +28,6 @@ from tests.test_camera_bridge import report
 pytestmark = pytest.mark.processes
 
 DURATION_S = 20.0
-
-
-def free_tcp_block(count: int) -> int:
-    """First of ``count`` consecutive ports free for UDP (the helper's) and for TCP."""
-    for _ in range(50):
-        base = free_udp_block(count)
-        if all(_tcp_free(port) for port in range(base, base + count)):
-            return base
-    raise RuntimeError(f"no block of {count} free TCP ports")
 
 
 def _tcp_free(port: int) -> bool:
@@ -65,7 +56,7 @@ def reference_rms_m(scenario_path: Path) -> float:
 def test_the_camera_process_over_tcp_and_udp_flies_case1_as_the_plants_camera(
     tmp_path: Path,
 ) -> None:
-    tcp_base = free_tcp_block(4)
+    tcp_base = free_port_block(4)
     gcs_port = free_udp_block(1)
     data = scenario_dict(
         "case1",

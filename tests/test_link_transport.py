@@ -33,27 +33,9 @@ from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.stream import FrameSplitter
 from sitl_plant.config import VehicleConfig
 from sitl_plant.tcp_link import TcpLinkError, TcpLinks
-from tests.support.ports import free_udp_block
+from tests.support.ports import free_port_block, free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
-
-
-def free_tcp_block(count: int) -> int:
-    """First of ``count`` consecutive ports free for UDP and TCP on 127.0.0.1 right now."""
-    for _ in range(50):
-        base = free_udp_block(count)
-        socks = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(count)]
-        try:
-            for port, sock in enumerate(socks, start=base):
-                sock.bind(("127.0.0.1", port))
-        except OSError:
-            continue
-        else:
-            return base
-        finally:
-            for sock in socks:
-                sock.close()
-    raise RuntimeError(f"no block of {count} free TCP ports")
 
 
 def heartbeat_frames(count: int, sysid: int = 1) -> list[bytes]:
@@ -172,7 +154,7 @@ def test_a_tcp_link_hands_whole_frames_to_the_core_and_reconnects_after_a_drop(
 
 
 def test_a_refused_tcp_link_is_retried_with_growing_back_off_and_logged_once() -> None:
-    port = free_tcp_block(1)
+    port = free_port_block(1)
     log: list[str] = []
     link = TcpLink(LinkUrl("tcp", "127.0.0.1", port), 0.0, log.append)
     try:
@@ -250,7 +232,7 @@ def serve(links: TcpLinks, poller: select.poll, delivered: Delivered, rounds: in
 
 
 def test_the_plant_serves_several_tcp_clients_and_drops_the_one_that_does_not_read() -> None:
-    port = free_tcp_block(1)
+    port = free_port_block(1)
     links = TcpLinks([vehicle(port)])
     poller = select.poll()
     links.attach(poller)
@@ -307,7 +289,7 @@ def test_the_plant_serves_several_tcp_clients_and_drops_the_one_that_does_not_re
 
 
 def test_a_tcp_port_in_use_is_one_line() -> None:
-    port = free_tcp_block(1)
+    port = free_port_block(1)
     taken = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     taken.bind(("127.0.0.1", port))
     taken.listen(1)
@@ -355,7 +337,7 @@ def fly(tmp: Path, path: Path, name: str, tcp: dict[int, int], mid_run: Any = No
 
 @pytest.mark.processes
 def test_a_companion_flies_over_tcp_exactly_as_over_udp(tmp_path: Path) -> None:
-    tcp_base = free_tcp_block(4)
+    tcp_base = free_port_block(4)
     data = scenario_dict(
         "case1",
         duration_s=DURATION_S,
@@ -457,7 +439,7 @@ def listening(port: int) -> bool:
 def test_pymavlinks_tcp_client_talks_to_the_plants_tcp_endpoint(tmp_path: Path) -> None:
     from tests.support.mavlink_client import announce, connected, wait_for
 
-    port = free_tcp_block(1)
+    port = free_port_block(1)
     data = scenario_dict("case1", duration_s=30.0)
     data["vehicles"] = [{**data["vehicles"][0], "companion": False, "tcp_port": port}]
     path = write_scenario(tmp_path, data)
@@ -515,7 +497,7 @@ def test_bad_links_and_taken_tcp_ports_are_one_line_errors(tmp_path: Path) -> No
     assert re.fullmatch(r"formation companion: --link: port '99999' .* 1\.\.65535\n", bad)
     both = one_line_failure([*companion, "--link", "tcp:127.0.0.1:5760", "--plant-port", "1"])
     assert "--link and --plant-host/--plant-port exclude each other" in both
-    port = free_tcp_block(1)
+    port = free_port_block(1)
     data = scenario_dict("case1")
     data["vehicles"][0]["tcp_port"] = port
     path = write_scenario(tmp_path, data, "taken.yaml")

@@ -1,4 +1,4 @@
-"""Blocks of free UDP ports on 127.0.0.1, so that tests never collide."""
+"""Blocks of free UDP (and TCP) ports on 127.0.0.1, so that tests never collide."""
 
 from __future__ import annotations
 
@@ -30,3 +30,21 @@ def free_udp_block(count: int, low: int = 20000, high: int = 60000) -> int:
         _handed_out.update(block)
         return base
     raise RuntimeError(f"no block of {count} free UDP ports")
+
+
+def free_port_block(count: int) -> int:
+    """First of ``count`` consecutive ports free for both UDP and TCP right now."""
+    for _ in range(50):
+        base = free_udp_block(count)
+        socks = [socket.socket(socket.AF_INET, socket.SOCK_STREAM) for _ in range(count)]
+        try:
+            for port, sock in enumerate(socks, start=base):
+                sock.bind(("127.0.0.1", port))
+        except OSError:
+            continue
+        else:
+            return base
+        finally:
+            for sock in socks:
+                sock.close()
+    raise RuntimeError(f"no block of {count} ports free for UDP and TCP")
