@@ -404,7 +404,7 @@ def _vehicle_metrics(
         "solve_time_us": percentiles(
             status.solve_time_us if status is not None else np.zeros(0, dtype=np.int64)
         ),
-        "setpoints_received": plant.get("setpoints_accepted"),
+        "setpoints_received": _setpoints_received(plant),
         "setpoints_clipped": plant.get("setpoints_clipped"),
         "status_samples": status.samples if status is not None else 0,
         "status_states": _state_counts(status),
@@ -413,6 +413,15 @@ def _vehicle_metrics(
         entry["camera_to_setpoint_us"] = companion["camera_to_setpoint_us"]
         entry["camera_arrival_stamp"] = companion.get("camera_arrival_stamp")
     return entry
+
+
+def _setpoints_received(plant: Mapping[str, Any]) -> int | None:
+    """Setpoints the vehicle took, whatever its autopilot: SET_POSITION_TARGET_LOCAL_NED
+    (generic, px4) plus SET_ATTITUDE_TARGET (ardupilot); None without counters."""
+    accepted = plant.get("setpoints_accepted")
+    if accepted is None:
+        return None
+    return int(accepted) + int(plant.get("attitude_targets_accepted", 0))
 
 
 def _state_counts(status: StatusSeries | None) -> dict[str, int]:

@@ -283,7 +283,7 @@ class PlantCore:
                 int(msg.target_system), int(msg.target_component)
             ):
                 self._answer(index, int(msg.time_boot_ms))
-        if arrived:
+        if _from_vehicle_system(arrived, vehicle.sysid):
             self._heard(index)
         pipe.send(data, self.time_s, outage=self.schedule.out("uplink", index, self.step_index))
         for delivered in pipe.deliver(self.time_s):
@@ -309,7 +309,7 @@ class PlantCore:
         for msg in decoded.messages:
             self.tlog.append(self._stamp + msg.get_msgbuf())
             self._handle_from_companion(vehicle, msg)
-        if decoded.messages:
+        if _from_vehicle_system(decoded.messages, vehicle.sysid):
             self._heard(index)
         return len(decoded.messages)
 
@@ -602,6 +602,14 @@ class PlantCore:
             "vehicles": {str(v.sysid): v.counters.as_dict() for v in self.vehicles},
             "links": self.links.counters([v.sysid for v in self.vehicles]),
         }
+
+
+def _from_vehicle_system(messages: list[MavMessage], sysid: int) -> bool:
+    """Whether any of ``messages`` comes from the vehicle's own system: a companion
+    computer shares its vehicle's system id, a ground-station tool on the same link
+    (e.g. on its TCP endpoint) does not, and must not start the lockstep wait for a
+    companion nor stand in for a restarted one."""
+    return any(m.get_srcSystem() == sysid for m in messages)
 
 
 def _targets(msg: MavMessage) -> tuple[int, int] | None:

@@ -53,6 +53,7 @@ def test_case1_on_emulated_arduplanes_settles_and_holds_the_formation(tmp_path: 
     for v in metrics["vehicles"]:
         assert v["settling_time_s"] is not None and v["settling_time_s"] <= 10.0, v
         assert v["rms_error_last_10s_m"] <= 0.3, v
+        assert v["setpoints_received"] == 3000, v  # the roll targets
     for sysid, vehicle in counters["vehicles"].items():
         # Every step answered with a roll target, every speed/height command accepted,
         # nothing the emulated ArduPlane would ignore, never the generic setpoint.

@@ -388,3 +388,17 @@ def test_commanding_a_mode_ends_the_failsafe() -> None:
     assert h.core.vehicles[0].failsafe
     h.link(0, command(mavlink.MAV_CMD_DO_SET_MODE, 1, MainMode.POSCTL))
     assert not h.core.vehicles[0].failsafe
+
+
+def test_only_the_vehicles_own_system_counts_as_its_companion_being_heard() -> None:
+    """A ground-station tool on a vehicle's link (e.g. its TCP endpoint) does not start the
+    lockstep wait for a companion; a companion, which shares its vehicle's id, does."""
+    core = PlantCore(plant_config(n=1))
+    tool = MavCodec(255, 190)
+    core.receive_link(0, tool.encode(heartbeat()))
+    assert core.peer_heard == [False]
+    core.start()
+    assert core.lockstep_pending() == []
+    core.receive_link(0, MavCodec(1, 191).encode(heartbeat()))
+    assert core.peer_heard == [True]
+    assert core.lockstep_pending() == [0]
