@@ -36,6 +36,9 @@ vehicle_defaults:
     airspeed_max_m_s: 28.0
 
 companion:
+  # Separate ArduPlane SITL instances each have their own local origin: the
+  # companions take their state from GLOBAL_POSITION_INT around `home` instead.
+  own_state_source: global
   ardupilot:
     roll_limit_deg: 45.0
     speed_horizon_s: 3.0            # the TECS speed time constant

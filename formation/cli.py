@@ -194,6 +194,15 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if bounds.flyable else 1
 
 
+def cmd_sitl_homes(args: argparse.Namespace) -> int:
+    from formation.scenario import load_scenario
+    from formation.sitl_homes import sitl_homes
+
+    for sysid, location in sitl_homes(load_scenario(Path(args.scenario))):
+        print(f"{sysid} {location}")
+    return 0
+
+
 def format_bounds(b: Any) -> str:
     axes = ("a_x", "a_y", "a_z")
     lines = [
@@ -341,6 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
     check = sub.add_parser("check", help="validate a scenario and check its path's input bounds")
     check.add_argument("scenario", metavar="SCENARIO")
     check.set_defaults(func=cmd_check)
+
+    homes = sub.add_parser(
+        "sitl-homes",
+        help="where each real SITL instance starts for a scenario (LAT,LON,ALT,HEADING)",
+    )
+    homes.add_argument("scenario", metavar="SCENARIO")
+    homes.set_defaults(func=cmd_sitl_homes)
 
     rep = sub.add_parser("report", help="metrics.json and plots of a run directory")
     rep.add_argument("run_dir", metavar="DIR")
