@@ -170,6 +170,37 @@ class Px4Output(Model):
     altitude: held). A number: z is the desired position's (the slot's) plus its
     vertical rate times this, as the ``ardupilot`` profile's height target -- PX4's
     TECS flies the setpoint's altitude, so only this lets it follow a climbing slot."""
+    trim_airspeed_control: bool = False
+    """Opt-in speed channel: PX4 fixed-wing offboard flies FW_AIRSPD_TRIM (the setpoint's
+    cruising speed is NaN, DO_CHANGE_SPEED is not applied), but a runtime change of that
+    parameter is read by the next control cycle. With this, the companion writes
+    ``PARAM_SET FW_AIRSPD_TRIM`` = v + a_x * ``speed_horizon_s`` (the cruise speed while no
+    reference is seen) while the vehicle is in OFFBOARD. A parameter write, not a
+    setpoint: it persists (saved to storage, survives a reboot) and also sets the speed
+    of position mode and of the failsafes (``companion/outputs/px4.py``)."""
+    speed_horizon_s: float = Field(default=1.0, gt=0)
+    """Trim target = v + a_x * this (the autopilot's speed time constant)."""
+    speed_deadband_m_s: float = Field(default=0.05, ge=0)
+    """A new trim is written only when it differs from the last one written by more."""
+    param_period_s: float = Field(default=0.5, ge=0.1)
+    """At most one FW_AIRSPD_TRIM write this often (default 2 Hz, never above 10 Hz).
+    Each changed value publishes ``parameter_update`` (every PX4 module re-reads its
+    parameters, the logger logs it) and asks for a save of the whole parameter set,
+    which PX4 itself holds to one every 2 s at most (flash-stored parameters: none
+    until disarmed) -- so a faster write costs CPU and link, not more storage writes."""
+    airspeed_min_m_s: float | None = Field(default=None, gt=0)
+    """The autopilot's FW_AIRSPD_MIN: trims are kept at or above it and
+    ``limits.v_min_m_s`` (PX4 clamps the trim it flies to FW_AIRSPD_MIN..MAX; a write
+    beyond them is stored but flies the bound). None: ``limits.v_min_m_s`` only."""
+    airspeed_max_m_s: float | None = Field(default=None, gt=0)
+    """The autopilot's FW_AIRSPD_MAX: trims are kept at or below it; None: no bound."""
+
+    @model_validator(mode="after")
+    def _airspeeds(self) -> Px4Output:
+        low, high = self.airspeed_min_m_s, self.airspeed_max_m_s
+        if low is not None and high is not None and low >= high:
+            raise ValueError("airspeed_min_m_s must be below airspeed_max_m_s")
+        return self
 
 
 class CompanionNetwork(Model):

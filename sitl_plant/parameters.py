@@ -11,6 +11,7 @@ ArduPilot and PX4 answer a refused set).
 | COM_OF_LOSS_T | s | offboard setpoint-loss timeout, simulation time (PX4's name) |
 | FW_AIRSPD_TRIM | m/s | cruise speed of position mode and of the failsafe (PX4's name) |
 | FW_R_LIM | deg | ``px4`` only: bank limit of the emulated PX4 |
+| FW_AIRSPD_MIN, FW_AIRSPD_MAX | m/s | ``px4`` only: the trim flown is clamped to them |
 | AIRSPEED_CRUISE | m/s | ``ardupilot`` only: cruise speed (ArduPlane's name) |
 | ROLL_LIMIT_DEG | deg | ``ardupilot`` only: bank limit |
 | AIRSPEED_MIN, AIRSPEED_MAX | m/s | ``ardupilot`` only: GUIDED_CHANGE_SPEED's envelope |
@@ -20,6 +21,16 @@ ArduPilot and PX4 answer a refused set).
 
 A ``generic`` vehicle has exactly the rows without a kind; an ``ardupilot``
 one has no COM_OF_LOSS_T and calls FW_AIRSPD_TRIM AIRSPEED_CRUISE.
+
+A ``px4`` vehicle flies FW_AIRSPD_TRIM as PX4 does: its cruise speed is
+``constrain(FW_AIRSPD_TRIM, FW_AIRSPD_MIN, FW_AIRSPD_MAX)``
+(src/lib/fw_performance_model/PerformanceModel.cpp
+``getCalibratedTrimAirspeed``, weight ratio 1), read again at once after a
+set, in offboard path following too (the airspeed setpoint then slews to it,
+``sitl_plant/px4.py``). PX4 stores a set trim outside MIN..MAX and flies the
+bound; here FW_AIRSPD_TRIM stays within 0.01..1000 as before. FW_AIRSPD_MIN
+and FW_AIRSPD_MAX start at PX4's default proportions to the trim (10 and 20
+to 15 m/s: 2/3 and 4/3 of the vehicle's ``cruise_speed_m_s``).
 """
 
 from __future__ import annotations
@@ -47,6 +58,9 @@ STREAM_PARAM = {
 }
 assert set(STREAM_PARAM) == set(STREAM_IDS)
 MAX_RATE_HZ = 1000.0
+PX4_AIRSPEED_MIN_PER_TRIM = 10.0 / 15.0
+"""PX4's defaults: FW_AIRSPD_MIN 10, FW_AIRSPD_TRIM 15, FW_AIRSPD_MAX 20 m/s."""
+PX4_AIRSPEED_MAX_PER_TRIM = 20.0 / 15.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -84,7 +98,12 @@ class VehicleParameters:
                 (ParamSpec("FW_AIRSPD_TRIM", 0.01, 1000.0), vehicle.cruise_speed_m_s),
             ]
         if vehicle.autopilot == "px4":
-            initial.append((ParamSpec("FW_R_LIM", 1.0, 89.0), vehicle.px4.roll_limit_deg))
+            trim = vehicle.cruise_speed_m_s
+            initial += [
+                (ParamSpec("FW_R_LIM", 1.0, 89.0), vehicle.px4.roll_limit_deg),
+                (ParamSpec("FW_AIRSPD_MIN", 0.01, 1000.0), trim * PX4_AIRSPEED_MIN_PER_TRIM),
+                (ParamSpec("FW_AIRSPD_MAX", 0.01, 1000.0), trim * PX4_AIRSPEED_MAX_PER_TRIM),
+            ]
         initial += [
             (ParamSpec("FORM_AX_MAX", 0.01, 1000.0), a_x),
             (ParamSpec("FORM_AY_MAX", 0.01, 1000.0), a_y),
@@ -128,7 +147,13 @@ class VehicleParameters:
 
     @property
     def cruise_speed_m_s(self) -> float:
-        return self.values[self._cruise_name]
+        """The speed flown at trim (px4: FW_AIRSPD_TRIM within FW_AIRSPD_MIN..MAX)."""
+        v = self.values
+        trim = v[self._cruise_name]
+        if "FW_AIRSPD_MIN" not in v:
+            return trim
+        low, high = v["FW_AIRSPD_MIN"], v["FW_AIRSPD_MAX"]
+        return low if trim < low else high if trim > high else trim  # PX4's math::constrain
 
     @property
     def a_max_m_s2(self) -> tuple[float, float, float]:

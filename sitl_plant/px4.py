@@ -16,7 +16,13 @@ src/modules/fw_mode_manager/FixedWingModeManager.cpp; ``../shared/AUTOPILOTS.md`
   ``kappa = (v^ x a_n) / |v|^2`` (positive right); with a position alone it
   flies straight at it. Its height target is the setpoint's -z. The velocity's
   magnitude is never a speed: offboard sets the cruising speed to NaN and TECS
-  holds FW_AIRSPD_TRIM (the vehicle's ``cruise_speed_m_s``). A velocity-only or
+  holds the trim airspeed -- FW_AIRSPD_TRIM within FW_AIRSPD_MIN..MAX, the
+  parameters' value in force (``sitl_plant/parameters.py``; it starts at the
+  vehicle's ``cruise_speed_m_s``). A PARAM_SET of FW_AIRSPD_TRIM is read at
+  once, as PX4's FwLateralLongitudinalControl reads it on the next
+  ``parameter_update``, and the airspeed setpoint moves to the new trim at
+  ``ASPD_SP_SLEW_RATE`` = 1 m/s^2 (``adapt_airspeed_setpoint``; PX4 starts
+  that slew from the measured airspeed, here from the first trim). A velocity-only or
   acceleration-only setpoint gives no guidance (ignored, by cause; it still
   keeps the offboard stream alive, as PX4's offboard signal is any setpoint) and
   the vehicle flies level at trim on its course. type_mask 3072 (yaw and yaw
@@ -62,6 +68,9 @@ VELOCITY_BITS = IGNORE_VX | IGNORE_VY
 ACCEL_BITS = IGNORE_AX | IGNORE_AY
 COURSE_FROM_SPEED_ABOVE_M_S = 1e-3
 """A setpoint velocity slower than this horizontally has no direction."""
+AIRSPEED_SETPOINT_SLEW_M_S2 = 1.0
+"""PX4's ASPD_SP_SLEW_RATE (FwLateralLongitudinalControl.cpp): the airspeed setpoint's
+rate limit."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,6 +131,8 @@ class Px4FixedWing:
         self.roll_limit_deg = emulation.roll_limit_deg
         self.bank = Bank()
         self.setpoint: PathSetpoint | None = None
+        self.airspeed_setpoint_m_s: float | None = None
+        """TECS's airspeed target: the trim, slewed (None until the first step)."""
 
     def position_target(self, msg: MavMessage, heading_rad: float) -> str | None:
         """Take a setpoint; None if accepted, else the refusal (``unsupported_frame``,
@@ -141,7 +152,7 @@ class Px4FixedWing:
         """The paper's inputs asked for over the next step (before Eq. 2); moves the bank."""
         guard = max(k.speed_m_s, v_min_m_s)
         dt = self.dt_s
-        a_x = inner_loop.speed_accel(k.speed_m_s, trim_m_s, self.tecs, dt)
+        a_x = inner_loop.speed_accel(k.speed_m_s, self._slew_airspeed(trim_m_s), self.tecs, dt)
         a_z = inner_loop.turn_accel(self.bank.roll_rad)
         setpoint = self.setpoint if offboard else None
         if setpoint is None:
@@ -164,3 +175,12 @@ class Px4FixedWing:
             )
         self.bank = inner_loop.bank_step(self.bank, target, self.emu.roll_time_constant_s, dt)
         return (a_x, a_y, a_z)
+
+    def _slew_airspeed(self, trim_m_s: float) -> float:
+        previous = self.airspeed_setpoint_m_s
+        if previous is None:
+            self.airspeed_setpoint_m_s = trim_m_s
+            return trim_m_s
+        step = AIRSPEED_SETPOINT_SLEW_M_S2 * self.dt_s
+        self.airspeed_setpoint_m_s = min(max(trim_m_s, previous - step), previous + step)
+        return self.airspeed_setpoint_m_s

@@ -136,6 +136,63 @@ def test_do_change_speed_is_accepted_and_not_applied() -> None:
     assert counters.commands == {f"{mavlink.MAV_CMD_DO_CHANGE_SPEED}:0": 1}
 
 
+def set_param(bench: Bench, name: str, value: float) -> Any:
+    """PARAM_SET (REAL32) as a ground station or companion sends it; its PARAM_VALUE."""
+    bench.take("PARAM_VALUE")
+    bench.send(
+        mavlink.MAVLink_param_set_message(
+            1, 1, name.encode("ascii"), value, mavlink.MAV_PARAM_TYPE_REAL32
+        )
+    )
+    (echo,) = bench.take("PARAM_VALUE")
+    assert echo.param_id == name
+    return echo
+
+
+def test_a_runtime_fw_airspd_trim_is_the_speed_offboard_path_following_flies() -> None:
+    bench = px4()
+    fly_line(bench, 2.0, CRUISE)
+    echo = set_param(bench, "FW_AIRSPD_TRIM", CRUISE + 3.0)
+    assert echo.param_value == pytest.approx(CRUISE + 3.0)
+    assert echo.param_type == mavlink.MAV_PARAM_TYPE_REAL32
+    fly_line(bench, 1.0, CRUISE)  # the airspeed setpoint slews at PX4's 1 m/s^2
+    px4_state = bench.vehicle.px4
+    assert px4_state is not None
+    assert px4_state.airspeed_setpoint_m_s == pytest.approx(CRUISE + 1.0, abs=0.011)
+    fly_line(bench, 15.0, CRUISE)
+    assert bench.state[3] == pytest.approx(CRUISE + 3.0, abs=0.01)
+    assert abs(bench.state[1]) < 0.05  # still on the path
+    set_param(bench, "FW_AIRSPD_TRIM", CRUISE - 2.0)
+    fly_line(bench, 15.0, CRUISE)
+    assert bench.state[3] == pytest.approx(CRUISE - 2.0, abs=0.01)
+    assert bench.vehicle.counters.setpoints_accepted == 3300
+
+
+def test_the_trim_flown_is_clamped_to_fw_airspd_min_and_max() -> None:
+    bench = px4()
+    values = bench.vehicle.params.values
+    assert values["FW_AIRSPD_MIN"] == pytest.approx(CRUISE * 10 / 15)  # PX4's 10/15/20
+    assert values["FW_AIRSPD_MAX"] == pytest.approx(CRUISE * 20 / 15)
+    high = set_param(bench, "FW_AIRSPD_TRIM", 40.0)
+    assert high.param_value == pytest.approx(40.0)  # stored as set, flown at the bound
+    fly_line(bench, 20.0, CRUISE)
+    assert bench.state[3] == pytest.approx(CRUISE * 20 / 15, abs=0.01)
+    set_param(bench, "FW_AIRSPD_MAX", 30.0)
+    fly_line(bench, 20.0, CRUISE)
+    assert bench.state[3] == pytest.approx(30.0, abs=0.01)
+    set_param(bench, "FW_AIRSPD_TRIM", 5.0)
+    fly_line(bench, 30.0, CRUISE)
+    assert bench.state[3] == pytest.approx(CRUISE * 10 / 15, abs=0.01)
+
+
+def test_only_a_px4_vehicle_has_the_airspeed_bounds() -> None:
+    names = {spec.name for spec in Bench(config("generic", "offboard")).vehicle.params.specs}
+    assert "FW_AIRSPD_TRIM" in names and "FW_AIRSPD_MIN" not in names
+    params = px4().vehicle.params
+    assert {"FW_AIRSPD_MIN", "FW_AIRSPD_MAX"} <= {spec.name for spec in params.specs}
+    assert params.count == len(params.values)
+
+
 @pytest.mark.parametrize(
     "frame",
     [

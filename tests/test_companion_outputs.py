@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,7 @@ from companion.outputs.ardupilot import (
     ArduPlaneOutput,
     quaternion_from_euler,
 )
-from companion.outputs.px4 import predicted_setpoint
+from companion.outputs.px4 import Px4Output, predicted_setpoint
 from formation.inmemory import InMemoryFormation
 from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec
@@ -121,6 +122,117 @@ def test_px4_altitude_can_come_from_the_slot_instead_of_the_prediction() -> None
 def test_px4_prediction_at_zero_horizon_is_the_present_state() -> None:
     assert predicted_setpoint((1, 2, 3), (4, 5, 6), (7, 8, 9), 0.0) == ((1, 2, 3), (4, 5, 6))
     assert predicted_setpoint((0, 0, 0), (1, 0, 0), (0, 2, 0), 2.0) == ((2, 4, 0), (1, 4, 0))
+
+
+def trim_profile(**px4: Any) -> Px4Output:
+    profile = make_profile(config("px4", px4={"trim_airspeed_control": True, **px4}))
+    assert isinstance(profile, Px4Output)
+    return profile
+
+
+def trims(profile: Px4Output, s: OutputStep) -> list[float]:
+    """The FW_AIRSPD_TRIM values the step writes (after its setpoint)."""
+    first, *rest = sent(profile, s)
+    assert first.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    for msg in rest:
+        assert msg.get_type() == "PARAM_SET"
+        assert (msg.target_system, msg.target_component) == (2, 1)
+        assert (msg.param_id, msg.param_type) == ("FW_AIRSPD_TRIM", 9)  # REAL32
+    return [msg.param_value for msg in rest]
+
+
+def test_px4_trim_airspeed_control_is_opt_in() -> None:
+    profile = make_profile(config("px4"))
+    assert len(sent(profile, step(accel=(1.0, 0.0, 0.0)))) == 1
+    assert profile.counters() == {}
+
+
+def test_px4_writes_the_trim_only_on_a_change_and_at_most_every_param_period() -> None:
+    profile = trim_profile(speed_horizon_s=0.5, speed_deadband_m_s=0.05, param_period_s=0.5)
+    assert trims(profile, step(t=1.0, accel=(0.4, 0.0, 0.0))) == pytest.approx([2.2])
+    assert trims(profile, step(t=1.3, accel=(2.0, 0.0, 0.0))) == []  # too soon
+    assert trims(profile, step(t=1.5, accel=(0.5, 0.0, 0.0))) == []  # within the deadband
+    assert trims(profile, step(t=1.6, accel=(-1.0, 0.0, 0.0))) == pytest.approx([1.5])
+    assert trims(profile, step(t=2.0, accel=(-1.0, 0.0, 0.0))) == []  # unchanged
+    # 100 Hz of a changing command for 10 s: at most 2 Hz
+    written = [
+        trims(profile, step(t=3.0 + i / 100, accel=(math.sin(i / 10), 0, 0))) for i in range(1000)
+    ]
+    times = [i / 100 for i, values in enumerate(written) if values]
+    assert 15 <= len(times) <= 20
+    assert min(b - a for a, b in itertools.pairwise(times)) >= 0.5 - 1e-9
+    assert profile.counters()["fw_airspd_trim"] == {"sent": 2 + len(times), "in_force_m_s": None}
+
+
+def test_px4_trim_target_clamps_and_falls_back_to_the_cruise_speed() -> None:
+    profile = trim_profile(airspeed_min_m_s=1.0, airspeed_max_m_s=2.5, speed_deadband_m_s=0.0)
+    assert trims(profile, step(t=1.0, accel=(3.0, 0.0, 0.0))) == pytest.approx([2.5])
+    assert trims(profile, step(t=2.0, accel=(-3.0, 0.0, 0.0))) == pytest.approx([1.0])
+    assert trims(profile, step(t=3.0, desired=None)) == pytest.approx([1.5])  # no reference
+    low = trim_profile()  # limits.v_min_m_s 0.5 is the floor without airspeed_min_m_s
+    assert trims(low, step(t=1.0, accel=(-5.0, 0.0, 0.0))) == pytest.approx([0.5])
+
+
+def test_px4_writes_the_trim_only_in_offboard_and_again_on_entering_it() -> None:
+    profile = trim_profile()
+    assert trims(profile, step(t=1.0, in_mode=False)) == []
+    assert trims(profile, step(t=2.0)) == pytest.approx([2.0])
+    assert trims(profile, step(t=3.0, in_mode=False)) == []
+    assert trims(profile, step(t=3.1)) == pytest.approx([2.0])  # unchanged, but re-entered
+
+
+def test_px4_counts_the_fw_airspd_trim_param_values() -> None:
+    profile = trim_profile()
+    trims(profile, step(t=1.0, accel=(0.25, 0.0, 0.0)))
+
+    def value(name: bytes, v: float) -> Any:
+        return mavlink.MAVLink_param_value_message(name, v, 9, 30, 1)
+
+    profile.on_param_value(value(b"FW_AIRSPD_TRIM", 2.25))  # the echo
+    profile.on_param_value(value(b"FW_AIRSPD_TRIM", 2.25))  # sent again with the unsaved ones
+    profile.on_param_value(value(b"FW_R_LIM", 50.0))
+    profile.on_param_value(value(b"FW_AIRSPD_TRIM", 1.7))  # someone else's set
+    assert profile.counters()["fw_airspd_trim"] == {
+        "sent": 1,
+        "echoes": 2,
+        "values_other": 1,
+        "in_force_m_s": pytest.approx(1.7),
+    }
+
+
+@pytest.mark.parametrize(
+    "px4",
+    [
+        {"param_period_s": 0.05},  # above 10 Hz
+        {"airspeed_min_m_s": 2.0, "airspeed_max_m_s": 2.0},
+        {"speed_horizon_s": 0.0},
+    ],
+)
+def test_px4_trim_settings_are_validated(px4: dict[str, float]) -> None:
+    with pytest.raises(ValueError):
+        config("px4", px4=px4)
+
+
+def test_the_emulated_px4_flies_the_trims_the_companion_writes_in_memory(tmp_path: Path) -> None:
+    data = scenario_dict(
+        "case1",
+        duration_s=5.0,
+        vehicle_defaults={"autopilot": "px4"},
+        companion={"px4": {"trim_airspeed_control": True, "altitude_lead_s": 1.0}},
+    )
+    formation = InMemoryFormation.from_scenario(load_scenario(write_scenario(tmp_path, data)))
+    formation.run()
+    for vehicle in formation.plant.vehicles:
+        companion = formation.companions[vehicle.index].counters_dict()
+        written = companion["fw_airspd_trim"]
+        assert isinstance(written, dict)
+        assert 2 <= written["sent"] <= 11, vehicle.sysid  # at most every 0.5 s in 5 s
+        # every write answered with a PARAM_VALUE (the core does not route them to the
+        # profile yet: it counts them), but the last may come after the last step
+        answers = companion["ignored_param_value"]
+        assert written["sent"] - 1 <= answers <= written["sent"], vehicle.sysid
+        assert vehicle.params.values["FW_AIRSPD_TRIM"] != 1.5, vehicle.sysid
+        assert vehicle.counters.ignored == {}, vehicle.sysid
 
 
 def test_ardupilot_sends_roll_only_attitude_targets_from_the_bank_angle_formula() -> None:

@@ -30,9 +30,55 @@ geometry does. Height, too, acts only through the prediction: with
 ``horizon_s`` = 0 the altitude setpoint is the present altitude (held);
 with h > 0 it leads by ``v_z h + a_z h^2 / 2``. Engages OFFBOARD
 (``custom_mode = 6 << 16``), as the generic profile.
+
+Opt-in speed channel (``px4.trim_airspeed_control``): what PX4 flies in
+offboard *is* a parameter, FW_AIRSPD_TRIM, and it reads it again whenever a
+parameter changes. ``PARAM_SET`` (target the autopilot, param_id
+``FW_AIRSPD_TRIM``, ``MAV_PARAM_TYPE_REAL32`` -- PX4 ignores a set whose type
+differs from the parameter's), value = the trim target ``v + a_x *
+px4.speed_horizon_s`` (the cruise speed while no reference is seen), clamped
+to ``[max(v_min, airspeed_min), airspeed_max]``; sent only while the
+HEARTBEAT shows OFFBOARD, only when the target moved by more than
+``px4.speed_deadband_m_s`` from the last one written, and at most every
+``px4.param_period_s`` (default 0.5 s, at least 0.1 s: the writes are
+what limits the along-track bandwidth, and their cost is below). What PX4
+does with it (PX4 main, early 2026):
+
+* ``src/modules/mavlink/mavlink_parameters.cpp``: PARAM_SET of a float
+  parameter with ``MAV_PARAM_TYPE_REAL32`` -> ``param_set()`` then
+  ``send_param()``: a PARAM_VALUE echo, always; no range check. The changed
+  value may be sent once more with the other unsaved ones
+  (``send_untransmitted``); every FW_AIRSPD_TRIM PARAM_VALUE is counted.
+* ``src/lib/parameters/parameters.cpp`` ``param_set_internal``: a change
+  (more than FLT_EPSILON) publishes ``parameter_update`` -- every module
+  re-reads its parameters -- and requests an autosave;
+  ``src/lib/parameters/autosave.cpp``: the whole set is saved 300 ms later,
+  at most every 2 s (``rate_limit = 2_s``), and on boards that keep
+  parameters in flash not before disarming. So while the trim moves, the
+  parameter file is rewritten every 2 s whatever the write rate; a faster
+  rate costs a ``parameter_update`` (and a PARAM_VALUE on every link) each.
+* ``src/modules/fw_lateral_longitudinal_control/FwLateralLongitudinalControl.cpp``:
+  ``parameters_update()`` on the next ``parameter_update`` (the next control
+  cycle), ``adapt_airspeed_setpoint``: the offboard path's NaN airspeed
+  becomes ``PerformanceModel::getCalibratedTrimAirspeed()`` =
+  ``constrain(FW_AIRSPD_TRIM * sqrt(weight ratio), FW_AIRSPD_MIN,
+  FW_AIRSPD_MAX)`` (``src/lib/fw_performance_model/PerformanceModel.cpp``),
+  and the airspeed setpoint moves to it at ``ASPD_SP_SLEW_RATE`` = 1 m/s^2.
+
+Caveats: it is a parameter write, not a setpoint. It persists: saved to
+storage, it is the trim after a reboot, and it is the speed of position mode,
+of RTL and of the failsafes too (offboard loss included) -- a companion that
+stops should write back the value it found (PARAM_REQUEST_READ at
+engagement); that needs the PARAM_VALUE answers routed to the profile
+(``on_param_value``), and the companion core does not route them yet. The
+target is a ground speed (the companion knows no wind), PX4 flies it as a
+calibrated airspeed.
 """
 
 from __future__ import annotations
+
+import math
+from collections import Counter
 
 from companion.config import CompanionConfig
 from companion.engagement import PX4_OFFBOARD
@@ -45,6 +91,10 @@ from mavlink_dialect.setpoint import IGNORE_YAW, IGNORE_YAW_RATE
 MSG_ID_SET_POSITION_TARGET_LOCAL_NED = mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED
 TYPE_MASK_POSITION_VELOCITY_ACCEL = IGNORE_YAW | IGNORE_YAW_RATE
 assert TYPE_MASK_POSITION_VELOCITY_ACCEL == 3072
+TRIM_PARAM = "FW_AIRSPD_TRIM"
+ECHO_TOLERANCE_M_S = 1e-3
+"""A PARAM_VALUE within this of the value written echoes it (float32 on the wire)."""
+_PERIOD_TOLERANCE_S = 1e-6
 
 
 def predicted_setpoint(
@@ -60,14 +110,68 @@ def predicted_setpoint(
     )
 
 
+class TrimChannel:
+    """FW_AIRSPD_TRIM writes: when to write again, and the echoes heard."""
+
+    def __init__(self, deadband_m_s: float, period_s: float) -> None:
+        self.deadband_m_s = deadband_m_s
+        self.period_s = period_s
+        self.last_value: float | None = None
+        """The last trim written (None: write the next one)."""
+        self.last_sent_s: float | None = None
+        self.results: Counter[str] = Counter()
+        self.in_force_m_s: float | None = None
+        """The value of the latest FW_AIRSPD_TRIM PARAM_VALUE."""
+
+    def due(self, value: float, now_s: float) -> bool:
+        last = self.last_sent_s
+        if last is not None and now_s - last < self.period_s - _PERIOD_TOLERANCE_S:
+            return False
+        return self.last_value is None or abs(value - self.last_value) > self.deadband_m_s
+
+    def sent(self, value: float, now_s: float) -> None:
+        self.last_value = value
+        self.last_sent_s = now_s
+        self.results["sent"] += 1
+
+    def on_value(self, value: float) -> None:
+        self.in_force_m_s = value
+        written = self.last_value
+        if written is None or abs(value - written) > ECHO_TOLERANCE_M_S:
+            self.results["values_other"] += 1  # read, refused, or someone else's set
+        else:
+            self.results["echoes"] += 1
+
+
+def _param_id(raw: object) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).rstrip("\x00")
+
+
 class Px4Output:
     name = "px4"
     mode = PX4_OFFBOARD
 
     def __init__(self, config: CompanionConfig) -> None:
         self.sysid = config.sysid
-        self.horizon_s = config.px4.horizon_s
-        self.altitude_lead_s = config.px4.altitude_lead_s
+        out = config.px4
+        self.horizon_s = out.horizon_s
+        self.altitude_lead_s = out.altitude_lead_s
+        self.trim_control = out.trim_airspeed_control
+        self.speed_horizon_s = out.speed_horizon_s
+        self.cruise_speed_m_s = config.limits.cruise_speed_m_s
+        self.speed_min_m_s = max(config.limits.v_min_m_s, out.airspeed_min_m_s or 0.0)
+        self.speed_max_m_s = math.inf if out.airspeed_max_m_s is None else out.airspeed_max_m_s
+        self.trim = TrimChannel(out.speed_deadband_m_s, out.param_period_s)
+        self._was_in_mode = False
+
+    def trim_target_m_s(self, step: OutputStep) -> float:
+        if step.desired_pos_ned_m is None:
+            target = self.cruise_speed_m_s
+        else:
+            target = step.own.speed_m_s + step.accel_cmd_m_s2[0] * self.speed_horizon_s
+        return max(self.speed_min_m_s, min(self.speed_max_m_s, target))
 
     def step_frames(self, step: OutputStep, link: MavCodec) -> list[bytes]:
         accel = step.accel_ned_m_s2
@@ -89,10 +193,40 @@ class Px4Output:
             0.0,
             0.0,
         )
-        return [link.encode_fields(MSG_ID_SET_POSITION_TARGET_LOCAL_NED, *fields)]
+        frames = [link.encode_fields(MSG_ID_SET_POSITION_TARGET_LOCAL_NED, *fields)]
+        if self.trim_control:
+            frames.extend(self._trim_frames(step, link))
+        return frames
+
+    def _trim_frames(self, step: OutputStep, link: MavCodec) -> list[bytes]:
+        if step.in_mode and not self._was_in_mode:
+            self.trim.last_value = None  # (re-)entering OFFBOARD: write the trim again
+        self._was_in_mode = step.in_mode
+        if not step.in_mode:
+            return []
+        target = self.trim_target_m_s(step)
+        if not self.trim.due(target, step.time_s):
+            return []
+        self.trim.sent(target, step.time_s)
+        message = mavlink.MAVLink_param_set_message(
+            self.sysid,
+            AUTOPILOT_COMPONENT_ID,
+            TRIM_PARAM.encode("ascii"),
+            target,
+            mavlink.MAV_PARAM_TYPE_REAL32,
+        )
+        return [link.encode(message)]
 
     def on_ack(self, msg: MavMessage) -> None:
         pass
 
+    def on_param_value(self, msg: MavMessage) -> None:
+        """A PARAM_VALUE from the autopilot; FW_AIRSPD_TRIM's are counted."""
+        if _param_id(msg.param_id) == TRIM_PARAM:
+            self.trim.on_value(float(msg.param_value))
+
     def counters(self) -> dict[str, object]:
-        return {}
+        if not self.trim_control:
+            return {}
+        counts = dict(sorted(self.trim.results.items()))
+        return {"fw_airspd_trim": {**counts, "in_force_m_s": self.trim.in_force_m_s}}
