@@ -281,6 +281,8 @@ class CompanionCore:
                 if msg.target_system in (0, self.sysid):
                     self.engagement.on_ack(msg)
                     self.profile.on_ack(msg)
+            elif msg_type == "PARAM_VALUE":
+                self.profile.on_param_value(msg)
             else:
                 self.counters[f"ignored_{msg_type.lower()}"] += 1
             stamp = self.own.complete_stamp_ms()

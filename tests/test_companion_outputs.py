@@ -227,10 +227,13 @@ def test_the_emulated_px4_flies_the_trims_the_companion_writes_in_memory(tmp_pat
         written = companion["fw_airspd_trim"]
         assert isinstance(written, dict)
         assert 2 <= written["sent"] <= 11, vehicle.sysid  # at most every 0.5 s in 5 s
-        # every write answered with a PARAM_VALUE (the core does not route them to the
-        # profile yet: it counts them), but the last may come after the last step
-        answers = companion["ignored_param_value"]
+        # every write answered with its echo (the last may come after the last step),
+        # routed to the profile, which holds the value in force
+        answers = written.get("echoes", 0)
+        assert isinstance(answers, int)
         assert written["sent"] - 1 <= answers <= written["sent"], vehicle.sysid
+        assert "ignored_param_value" not in companion
+        assert written["in_force_m_s"] == vehicle.params.values["FW_AIRSPD_TRIM"]
         assert vehicle.params.values["FW_AIRSPD_TRIM"] != 1.5, vehicle.sysid
         assert vehicle.counters.ignored == {}, vehicle.sysid
 

@@ -66,6 +66,10 @@ class OutputProfile(Protocol):
         """A COMMAND_ACK from the autopilot (those of other commands are ignored)."""
         ...
 
+    def on_param_value(self, msg: MavMessage) -> None:
+        """A PARAM_VALUE from the autopilot (those of other parameters are ignored)."""
+        ...
+
     def counters(self) -> dict[str, object]:
         """What it sent and how the autopilot answered (empty when nothing to tell)."""
         ...

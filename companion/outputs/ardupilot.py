@@ -280,6 +280,9 @@ class ArduPlaneOutput:
             if int(msg.command) == channel.command:
                 channel.on_ack(int(msg.result))
 
+    def on_param_value(self, msg: MavMessage) -> None:
+        pass
+
     def counters(self) -> dict[str, object]:
         return {
             "attitude_targets_sent": self.attitude_targets_sent,
