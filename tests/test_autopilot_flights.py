@@ -19,7 +19,7 @@ import pytest
 
 from formation.inmemory import InMemoryFormation
 from formation.metrics import position_errors
-from formation.run_records import read_truth
+from formation.run_records import read_companion_stats, read_truth
 from formation.scenario import load_scenario
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
@@ -82,6 +82,11 @@ def test_case1_on_emulated_px4_fixed_wings_settles_and_holds_the_formation(
         assert vehicle["ignored"] == {}, sysid
     truth = (out / "truth.csv").read_text().splitlines()
     assert {row.rsplit(",", 2)[1] for row in truth[1:]} == {"OFFBOARD"}
+    for sysid, stats in read_companion_stats(out, (1, 2, 3, 4)).items():
+        # The speed channel: FW_AIRSPD_TRIM written at most at 10 Hz, every write echoed.
+        trim = stats["fw_airspd_trim"]
+        assert 30 < trim["sent"] <= 300, sysid
+        assert trim["sent"] - 1 <= trim.get("echoes", 0) <= trim["sent"], sysid
 
 
 def test_the_ardupilot_wedge_keeps_every_follower_within_5_m_for_the_last_20_s(
