@@ -253,6 +253,12 @@ class CompanionConfig(Model):
     origins; the formation's frame is the one around ``home``)."""
     home: HomeConfig = Field(default_factory=HomeConfig)
     """Origin of the formation's NED frame (``own_state_source: global``)."""
+    path_time_origin: Literal["boot", "engaged"] = "boot"
+    """Leader: the desired path's t = 0. ``boot``: the autopilot's boot (its
+    ``time_boot_ms``; this plant starts the flight there); ``engaged``: the first control
+    step with the vehicle armed in the profile's mode -- a real SITL instance boots, takes
+    off and loiters minutes before the formation starts. Until then the leader holds the
+    path's start."""
 
     @model_validator(mode="after")
     def _role(self) -> CompanionConfig:

@@ -190,6 +190,10 @@ class CompanionCore:
         """Vehicle time: heartbeats once lockstep telemetry flows."""
         self._backwards = 0
         """Positions in a row stamped long before the latest (see REBOOT_CONFIRMATIONS)."""
+        self._path_origin_s: float | None = (
+            0.0 if self.config.path_time_origin == "boot" else None
+        )
+        """Leader: the vehicle time of the path's t = 0 (None: not engaged yet)."""
 
     # -- time ---------------------------------------------------------------------
 
@@ -406,8 +410,9 @@ class CompanionCore:
         output: ControlOutput | None = None
         desired_pos: tuple[float, float, float] | None = None
         if self.path is not None:
-            output = step_leader(self.controller, self.path, time_s, *_own(own), periods)
-            point = self.path.at(time_s)
+            path_time_s = self._path_time_s(time_s)
+            output = step_leader(self.controller, self.path, path_time_s, *_own(own), periods)
+            point = self.path.at(path_time_s)
             ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
             desired_pos = ref_pos
         elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
@@ -455,6 +460,15 @@ class CompanionCore:
             frames.append(self.link.encode(_heartbeat()))
         self.outgoing.append(b"".join(frames))
         self.setpoints_sent += 1
+
+    def _path_time_s(self, time_s: float) -> float:
+        """The leader's time along its path (``path_time_origin``)."""
+        if self._path_origin_s is None:
+            if not (self.engagement.engaged and self.engagement.in_mode):
+                return 0.0
+            self._path_origin_s = time_s
+            self.counters["path_started_at_ms"] = round(time_s * 1000.0)
+        return time_s - self._path_origin_s
 
     def _status(
         self,

@@ -39,6 +39,9 @@ companion:
   # Separate ArduPlane SITL instances each have their own local origin: the
   # companions take their state from GLOBAL_POSITION_INT around `home` instead.
   own_state_source: global
+  # A real SITL leader boots and takes off long before the formation: its path starts
+  # when it is engaged (here that is t = 0, the same flight as from boot).
+  path_time_origin: engaged
   ardupilot:
     roll_limit_deg: 45.0
     speed_horizon_s: 3.0            # the TECS speed time constant

@@ -76,6 +76,9 @@ class CompanionSettings(Model):
     px4: Px4Output = Field(default_factory=Px4Output)
     own_state_source: Literal["local", "global"] = "local"
     """``global``: each companion takes its state from GLOBAL_POSITION_INT around ``home``."""
+    path_time_origin: Literal["boot", "engaged"] = "boot"
+    """The leader's path starts at its autopilot's boot, or once it is engaged (real SITL
+    instances boot and take off long before the formation starts)."""
 
 
 class VehicleEntry(Model):
@@ -436,5 +439,6 @@ def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> Companio
         ardupilot=scenario.companion.ardupilot,
         px4=scenario.companion.px4,
         own_state_source=scenario.companion.own_state_source,
+        path_time_origin=scenario.companion.path_time_origin,
         home=scenario.home,
     )

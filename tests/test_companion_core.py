@@ -260,6 +260,30 @@ def test_leader_mode_tracks_the_path() -> None:
     assert status.ref_vel_ned_m_s == pytest.approx((1.0, 0.0, 0.0))
 
 
+def test_a_leader_engaged_late_starts_its_path_then_with_path_time_origin_engaged() -> None:
+    """A real SITL instance boots and loiters long before the formation: with
+    ``path_time_origin: engaged`` the path's t = 0 is the first step armed in the mode."""
+    config = follower(
+        role="leader", reference_sysid=None, path=LEADER_PATH, path_time_origin="engaged"
+    )
+    ap = Autopilot(CompanionCore(config))
+    ap.mode, ap.armed = MainMode.POSCTL, False
+    ap.telemetry(100.0, heartbeat=True)
+    ap.telemetry(100.01)
+    held = ap.of_type("FORMATION_STATUS")
+    assert [s.ref_pos_ned_m for s in held] == [pytest.approx((0.0, 0.0, -10.0))] * 2
+    ap.mode, ap.armed = MainMode.OFFBOARD, True
+    ap.telemetry(120.0, heartbeat=True)  # engaged from here
+    ap.telemetry(120.5)
+    started, later = ap.of_type("FORMATION_STATUS")[2:]
+    assert started.ref_pos_ned_m == pytest.approx((0.0, 0.0, -10.0))
+    assert later.ref_pos_ned_m == pytest.approx((0.5, 0.0, -10.0))
+    assert ap.core.counters["path_started_at_ms"] == 120_000
+    boot = Autopilot(CompanionCore(follower(role="leader", reference_sysid=None, path=LEADER_PATH)))
+    boot.telemetry(120.5)
+    assert boot.of_type("FORMATION_STATUS")[0].ref_pos_ned_m == pytest.approx((120.5, 0.0, -10.0))
+
+
 def test_real_time_sends_at_once_on_a_camera_frame_and_streams_at_the_control_rate() -> None:
     core = CompanionCore(follower(lockstep=False))
     ap = Autopilot(core)
