@@ -190,9 +190,7 @@ class CompanionCore:
         """Vehicle time: heartbeats once lockstep telemetry flows."""
         self._backwards = 0
         """Positions in a row stamped long before the latest (see REBOOT_CONFIRMATIONS)."""
-        self._path_origin_s: float | None = (
-            0.0 if self.config.path_time_origin == "boot" else None
-        )
+        self._path_origin_s: float | None = 0.0 if self.config.path_time_origin == "boot" else None
         """Leader: the vehicle time of the path's t = 0 (None: not engaged yet)."""
 
     # -- time ---------------------------------------------------------------------
@@ -285,8 +283,8 @@ class CompanionCore:
                 if msg.target_system in (0, self.sysid):
                     self.engagement.on_ack(msg)
                     self.profile.on_ack(msg)
-            elif msg_type == "PARAM_VALUE":
-                self.profile.on_param_value(msg)
+            elif msg_type == "PARAM_VALUE" and self.profile.on_param_value(msg):
+                pass  # the profile's own (the px4 profile's FW_AIRSPD_TRIM echoes)
             else:
                 self.counters[f"ignored_{msg_type.lower()}"] += 1
             stamp = self.own.complete_stamp_ms()
@@ -519,6 +517,7 @@ class CompanionCore:
             "commands_sent": self.engagement.commands_sent,
             "reengagements": self.engagement.reengagements,
             "engaged": self.engagement.engaged,
+            "autopilot_mismatched_heartbeats": self.engagement.mismatched_heartbeats,
             "estimator": {
                 "accepted": e.accepted,
                 "rejected": e.rejected,

@@ -45,6 +45,10 @@ class ModeTarget:
     """``MAV_CMD_DO_SET_MODE`` param1 (base mode flags), param2, param3."""
     reached: Callable[[MavMessage], bool]
     """The vehicle's HEARTBEAT shows it in this mode."""
+    autopilots: tuple[int, ...]
+    """HEARTBEAT ``autopilot`` values this mode request is meant for: the same
+    ``DO_SET_MODE`` numbers are another mode on another autopilot (PX4's OFFBOARD, 6, is
+    ArduPlane's FBWB)."""
 
 
 def _px4_offboard(heartbeat: MavMessage) -> bool:
@@ -55,6 +59,7 @@ PX4_OFFBOARD = ModeTarget(
     "OFFBOARD",
     (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MainMode.OFFBOARD), 0.0),
     _px4_offboard,
+    (int(mavlink.MAV_AUTOPILOT_PX4), int(mavlink.MAV_AUTOPILOT_GENERIC)),
 )
 """PX4's OFFBOARD (``custom_mode = 6 << 16``), what MAVSDK asks a generic autopilot for."""
 
@@ -98,6 +103,10 @@ class Engagement:
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), round(interval_s * 1e6))
             )
         self.commands_sent = 0
+        self.autopilot_matches: bool | None = None
+        """Whether the vehicle's HEARTBEAT names an autopilot ``mode`` is meant for (None:
+        no HEARTBEAT yet). Mode and arming requests wait for a matching one."""
+        self.mismatched_heartbeats = 0
 
     @property
     def engaged(self) -> bool:
@@ -109,6 +118,11 @@ class Engagement:
         return self._stream is None or self._stream.done
 
     def on_heartbeat(self, msg: MavMessage) -> None:
+        self.autopilot_matches = int(msg.autopilot) in self.mode.autopilots
+        if not self.autopilot_matches:
+            self.mismatched_heartbeats += 1
+            self.in_mode = False
+            return
         self.in_mode = self.mode.reached(msg)
         if self.in_mode:
             self._mode_request.done = True
@@ -145,6 +159,8 @@ class Engagement:
         stream = self._stream
         if stream is not None and not stream.done and self._retry_due(stream, now_s):
             out.append(self._command(stream, now_s))
+        if not self.autopilot_matches:
+            return out  # never a mode number meant for another autopilot
         for request in self._requests:
             if request.done:
                 continue

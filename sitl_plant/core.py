@@ -138,6 +138,11 @@ class PlantCore:
         self.gcs_enabled = config.gcs is not None
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self.peer_heard = [False] * n
+        """A vehicle's companion (a message from the vehicle's own system id) was heard:
+        the lockstep waits for it and it is owed every step's answer."""
+        self.link_open = [False] * n
+        """Someone (the companion, or a tool on the link's TCP endpoint) was heard on the
+        vehicle's link: its telemetry streams there, as an autopilot's serial port does."""
         self.owed: list[set[int]] = [set() for _ in range(n)]
         """Lockstep: setpoint stamps each companion owes the current step."""
         self.missed: set[int] = set()
@@ -283,6 +288,8 @@ class PlantCore:
                 int(msg.target_system), int(msg.target_component)
             ):
                 self._answer(index, int(msg.time_boot_ms))
+        if arrived:
+            self._opened(index)
         if _from_vehicle_system(arrived, vehicle.sysid):
             self._heard(index)
         pipe.send(data, self.time_s, outage=self.schedule.out("uplink", index, self.step_index))
@@ -309,9 +316,18 @@ class PlantCore:
         for msg in decoded.messages:
             self.tlog.append(self._stamp + msg.get_msgbuf())
             self._handle_from_companion(vehicle, msg)
+        if decoded.messages:
+            self._opened(index)
         if _from_vehicle_system(decoded.messages, vehicle.sysid):
             self._heard(index)
         return len(decoded.messages)
+
+    def _opened(self, index: int) -> None:
+        if self.link_open[index]:
+            return
+        self.link_open[index] = True
+        if self.started and not self.peer_heard[index]:  # a tool: the step's telemetry now
+            self._emit_link_telemetry(self.vehicles[index], self._kinematics[index])
 
     def _heard(self, index: int) -> None:
         if self.peer_heard[index] and index not in self.rejoining:
@@ -415,7 +431,7 @@ class PlantCore:
             self._through(Channel.GCS, index, bytes(msg.get_msgbuf()))
 
     def _forward_to_companion(self, index: int, msg: MavMessage) -> None:
-        if self.peer_heard[index]:
+        if self.link_open[index]:
             self._through(Channel.LINK, index, bytes(msg.get_msgbuf()))
 
     # -- output -----------------------------------------------------------------
@@ -429,7 +445,7 @@ class PlantCore:
             return
         link_frames, gcs_frames = [], []
         for link, msg in vehicle.outbox:
-            if link in (None, Link.COMPANION) and self.peer_heard[vehicle.index]:
+            if link in (None, Link.COMPANION) and self.link_open[vehicle.index]:
                 link_frames += self._encoded(self.link_codecs[vehicle.index], [msg])
             if link in (None, Link.GCS) and self.gcs_enabled:
                 gcs_frames += self._encoded(self.gcs_codecs[vehicle.index], [msg])
@@ -473,7 +489,7 @@ class PlantCore:
         for data in pipe.deliver(self.time_s):
             if channel is Channel.LINK:
                 stamp = self.predictors[index].delivered(data)
-                if stamp is not None:
+                if stamp is not None and self.peer_heard[index]:
                     self.owed[index].add(stamp)
                     self._last_telemetry[index] = data
             self.outgoing.append(Datagram(channel, index, data))
@@ -490,7 +506,7 @@ class PlantCore:
                 self._released(channel, index, pipe)
         for vehicle, k in zip(self.vehicles, self._kinematics, strict=True):
             i = vehicle.index
-            if self.peer_heard[i]:
+            if self.link_open[i]:
                 self._emit_link_telemetry(vehicle, k)
             if self.gcs_enabled:
                 codec = self.gcs_codecs[i]
@@ -507,7 +523,7 @@ class PlantCore:
         frames.append(codec.encode_fields(MSG_ID_LOCAL_POSITION_NED, *position))
         frames.append(codec.encode_fields(MSG_ID_ATTITUDE, *attitude))
         self._send(Channel.LINK, vehicle.index, frames)
-        if self.links.pipe("downlink", vehicle.index) is None:
+        if self.links.pipe("downlink", vehicle.index) is None and self.peer_heard[vehicle.index]:
             self.owed[vehicle.index].add(ms)  # else the predictor says what is owed
             self._last_telemetry[vehicle.index] = self.outgoing[-1].data
 

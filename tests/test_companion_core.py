@@ -411,7 +411,7 @@ def test_each_profile_answers_each_lockstep_step_once_stamped_with_its_time(
 
 def test_ardupilot_engages_guided_until_acknowledged_or_shown_then_arms() -> None:
     ap = Autopilot(CompanionCore(follower(autopilot="ardupilot")))
-    ap.plane_mode, ap.armed = PlaneMode.FBWA, False
+    ap.plane_mode, ap.mode, ap.armed = PlaneMode.FBWA, MainMode.POSCTL, False
     for k in range(250):
         ap.telemetry(k * DT, heartbeat=k % 100 == 0)
     commands = ap.of_type("COMMAND_LONG")
@@ -432,12 +432,29 @@ def test_ardupilot_engages_guided_until_acknowledged_or_shown_then_arms() -> Non
     assert counters["guided_change_altitude"] == {"failed": 1, "sent": 1}
 
 
-def test_a_px4_heartbeat_does_not_show_guided() -> None:
+def test_a_px4_heartbeat_does_not_show_guided_nor_get_arduplanes_mode_numbers() -> None:
     ap = Autopilot(CompanionCore(follower(autopilot="ardupilot")))
-    ap.mode = MainMode.OFFBOARD  # custom_mode 6 << 16 of a generic autopilot
+    ap.mode, ap.armed = MainMode.POSCTL, False  # a generic/PX4 autopilot, not engaged
     for k in range(120):
         ap.telemetry(k * DT, heartbeat=k % 100 == 0)
-    assert [c.param2 for c in ap.of_type("COMMAND_LONG")] == [15.0, 15.0]
+    assert not ap.core.engagement.in_mode
+    # Mode 15 means nothing to PX4, and arming without the mode is not engaging.
+    assert ap.of_type("COMMAND_LONG") == []
+    assert ap.core.counters_dict()["autopilot_mismatched_heartbeats"] == 2
+
+
+def test_a_generic_companion_never_sends_px4s_offboard_number_to_an_arduplane() -> None:
+    """PX4's OFFBOARD is main mode 6: on ArduPlane, DO_SET_MODE 6 is FBWB."""
+    ap = Autopilot(CompanionCore(follower()))
+    ap.plane_mode, ap.mode, ap.armed = PlaneMode.FBWA, MainMode.POSCTL, False
+    for k in range(250):
+        ap.telemetry(k * DT, heartbeat=k % 100 == 0)
+    assert ap.of_type("COMMAND_LONG") == []
+    assert ap.core.counters_dict()["autopilot_mismatched_heartbeats"] == 3
+    ap.plane_mode = None  # now a generic autopilot: the offboard request goes out
+    ap.telemetry(2.5, heartbeat=True)
+    ap.telemetry(2.51)
+    assert [c.param2 for c in ap.of_type("COMMAND_LONG")] == [6.0]
 
 
 def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int() -> None:

@@ -429,3 +429,14 @@ def test_the_emulated_autopilot_takes_every_message_of_its_profile_in_memory(
                 assert results["sent"] >= 5, command
         if own_state_source == "global":
             assert counters["global_position_stream_granted"] is True
+
+
+def test_a_push_over_asks_for_no_full_bank() -> None:
+    from companion.outputs.ardupilot import bank_angle_rad
+
+    limit = math.radians(45.0)
+    # a_y beyond g cos(gamma): no coordinated bank exists; a tiny a_z must stay a small bank
+    for a_z in (0.001, -0.001):
+        assert abs(bank_angle_rad(12.0, a_z, 0.0, limit)) < 0.01
+    assert bank_angle_rad(12.0, 5.0, 0.0, limit) == pytest.approx(limit)  # a real turn
+    assert bank_angle_rad(0.0, 9.80665, 0.0, limit) == pytest.approx(math.radians(45.0))

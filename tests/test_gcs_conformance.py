@@ -115,11 +115,15 @@ def test_the_ground_station_telemetry_set(gcs: Gcs) -> None:
 
 def test_global_position_is_local_position_around_home(gcs: Gcs) -> None:
     messages = gcs.collect(1.0, ["LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"])
-    locals_ = {m.time_boot_ms: m for m in messages if m.get_type() == "LOCAL_POSITION_NED"}
+
+    def key(m: Any) -> tuple[int, int]:  # every vehicle reports at the same stamps
+        return (m.get_srcSystem(), m.time_boot_ms)
+
+    locals_ = {key(m): m for m in messages if m.get_type() == "LOCAL_POSITION_NED"}
     pairs = [
-        (locals_[m.time_boot_ms], m)
+        (locals_[key(m)], m)
         for m in messages
-        if m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms in locals_
+        if m.get_type() == "GLOBAL_POSITION_INT" and key(m) in locals_
     ]
     assert pairs, "no LOCAL_POSITION_NED and GLOBAL_POSITION_INT of the same time"
     local, glob = pairs[-1]

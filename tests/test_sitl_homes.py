@@ -22,9 +22,7 @@ def test_each_home_is_the_uavs_initial_north_east_on_the_ground_along_its_course
     assert sorted(homes) == [1, 2, 3, 4]
     for v in scenario.vehicles:
         lat, lon, alt, heading = (float(x) for x in homes[v.sysid].split(","))
-        north, east, down = geodetic_to_ned(
-            lat, lon, alt, home.lat_deg, home.lon_deg, home.alt_m
-        )
+        north, east, down = geodetic_to_ned(lat, lon, alt, home.lat_deg, home.lon_deg, home.alt_m)
         assert north == pytest.approx(v.initial.pos_ned_m[0], abs=0.02)
         assert east == pytest.approx(v.initial.pos_ned_m[1], abs=0.02)
         assert down == pytest.approx(0.0, abs=0.1)  # on the ground, not at -100 m

@@ -66,8 +66,8 @@ class OutputProfile(Protocol):
         """A COMMAND_ACK from the autopilot (those of other commands are ignored)."""
         ...
 
-    def on_param_value(self, msg: MavMessage) -> None:
-        """A PARAM_VALUE from the autopilot (those of other parameters are ignored)."""
+    def on_param_value(self, msg: MavMessage) -> bool:
+        """A PARAM_VALUE from the autopilot; False if the profile has no use for it."""
         ...
 
     def counters(self) -> dict[str, object]:

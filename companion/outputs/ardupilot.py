@@ -101,13 +101,21 @@ PLANE_GUIDED = ModeTarget(
     "GUIDED",
     (float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PlaneMode.GUIDED), 0.0),
     _guided,
+    (int(mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA),),
 )
+
+
+MIN_LIFT_M_S2 = 0.1 * G_M_S2
+"""The vertical part of the load the bank formula divides by is kept at least this: a
+push-over (a_y >= g cos(gamma), a load factor at or below zero) has no coordinated bank,
+and atan2 would give +-180 deg, clamped to a full bank on the sign of a tiny a_z."""
 
 
 def bank_angle_rad(a_y_m_s2: float, a_z_m_s2: float, gamma_rad: float, limit_rad: float) -> float:
     """The bank angle that gives the paper's (a_y, a_z) in a coordinated turn, clamped."""
     cos_gamma = math.cos(gamma_rad)
-    phi = math.atan2(a_z_m_s2 * cos_gamma, G_M_S2 * cos_gamma - a_y_m_s2)
+    lift = max(MIN_LIFT_M_S2, G_M_S2 * cos_gamma - a_y_m_s2)
+    phi = math.atan2(a_z_m_s2 * cos_gamma, lift)
     return max(-limit_rad, min(limit_rad, phi))
 
 
@@ -280,8 +288,8 @@ class ArduPlaneOutput:
             if int(msg.command) == channel.command:
                 channel.on_ack(int(msg.result))
 
-    def on_param_value(self, msg: MavMessage) -> None:
-        pass
+    def on_param_value(self, msg: MavMessage) -> bool:
+        return False
 
     def counters(self) -> dict[str, object]:
         return {

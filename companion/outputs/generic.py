@@ -39,8 +39,8 @@ class GenericOutput:
     def on_ack(self, msg: MavMessage) -> None:
         pass
 
-    def on_param_value(self, msg: MavMessage) -> None:
-        pass
+    def on_param_value(self, msg: MavMessage) -> bool:
+        return False
 
     def counters(self) -> dict[str, object]:
         return {}

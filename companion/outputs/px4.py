@@ -220,10 +220,13 @@ class Px4Output:
     def on_ack(self, msg: MavMessage) -> None:
         pass
 
-    def on_param_value(self, msg: MavMessage) -> None:
-        """A PARAM_VALUE from the autopilot; FW_AIRSPD_TRIM's are counted."""
-        if _param_id(msg.param_id) == TRIM_PARAM:
-            self.trim.on_value(float(msg.param_value))
+    def on_param_value(self, msg: MavMessage) -> bool:
+        """A PARAM_VALUE from the autopilot; FW_AIRSPD_TRIM's are counted (with the trim
+        channel on)."""
+        if not self.trim_control or _param_id(msg.param_id) != TRIM_PARAM:
+            return False
+        self.trim.on_value(float(msg.param_value))
+        return True
 
     def counters(self) -> dict[str, object]:
         if not self.trim_control:
