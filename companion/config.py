@@ -268,4 +268,7 @@ class CompanionConfig(Model):
             raise ValueError("a follower needs a reference_sysid")
         if self.reference_sysid == self.sysid:
             raise ValueError("a UAV cannot follow itself")
+        if self.own_state_source == "global" and "home" not in self.model_fields_set:
+            # A default origin would put a real vehicle thousands of km from it.
+            raise ValueError("own_state_source global needs home: the formation frame's origin")
         return self

@@ -2,34 +2,46 @@
 
 The only part that touches sockets, signals and the clock (``time.monotonic``,
 the bridge's ``now_s``). Each distinct vehicle URL is opened once -- the
-bridge tells the vehicles on it apart by system id:
+bridge tells the vehicles on it apart by system id. URLs and transports are
+the companion's (``companion.link_transport``), with one difference:
 
-* ``udp:HOST:PORT`` binds there and listens (where a plant's ``--gcs
-  udpout:`` or MAVProxy's ``--out`` sends); what the camera says goes to
-  every address heard from on it (the latest ``MAX_UDP_PEERS``; nothing
-  before one is);
+* ``udp:HOST:PORT`` (also spelt ``udpin:``) binds there and listens (where a
+  plant's ``--gcs udpout:`` or MAVProxy's ``--out`` sends). Unlike the
+  companion's, which answers only the last sender, the camera's answers every
+  address heard from on it (the latest ``MAX_UDP_PEERS``; nothing before one
+  is): a ground-station port may be fed by several senders, each carrying
+  vehicles the camera asks for streams (``_UdpListenPeers``);
 * ``udpout:HOST:PORT`` sends there from an ephemeral port and hears the
   answers;
 * ``tcp:HOST:PORT`` connects (as to ArduPilot SITL's 5760 + 10 * instance)
-  and connects again a second after a refusal or a close; the byte stream
-  is cut into whole frames (``mavlink_dialect.stream``) before the bridge
-  decodes them.
+  and, after a refusal or a close, connects again with the companion's
+  back-off (``RECONNECT_FIRST_S`` doubling up to ``RECONNECT_MAX_S``, each
+  attempt counted, each outage logged in one line); the byte stream is cut
+  into whole frames (``mavlink_dialect.stream``) before the bridge decodes
+  them. A frame that cannot be written whole now is not queued: the kernel's
+  buffer full, it is dropped (counted); cut mid-frame, the stream is
+  reconnected.
+
+What the camera says when is the bridge's business: on ``udp:`` and ``tcp:``
+links it stays silent until the vehicle speaks; on ``udpout:`` it speaks
+first. Host names are resolved once, at start (one that does not resolve is a
+start error, as for the companion).
 
 Camera packets go from one unbound UDP socket to each companion's camera
 address. SIGINT and SIGTERM stop it; ``--stats FILE`` gets the bridge's
 counters, the runner's (camera datagrams sent, send errors by errno) and
-each link's (bytes received, sends without a peer, errors by errno, TCP
-connections and what its stream splitter discarded) as JSON, once a second
+each link's (``LinkTransport.stats``: its URL, bytes received, sends without
+a peer or a connection, send and receive errors, TCP connects, disconnects,
+connect failures and the stream splitter's counts) as JSON, once a second
 and at the end.
 """
 
 from __future__ import annotations
 
-import contextlib
 import errno
 import json
 import os
-import selectors
+import select
 import signal
 import socket
 import sys
@@ -38,212 +50,103 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Literal
 
+from companion import link_transport
+from companion.link_transport import (
+    MAX_DATAGRAM,
+    LinkOpenError,
+    LinkTransport,
+    LinkUrlError,
+    Scheme,
+    UdpListenLink,
+    open_link,
+)
 from formation.camera_bridge import CameraBridge, ToCompanion, ToVehicle
-from mavlink_dialect.stream import FrameSplitter
+
+__all__ = [
+    "MAX_UDP_PEERS",
+    "CameraRunner",
+    "CameraStartError",
+    "LinkUrl",
+    "LinkUrlError",
+    "parse_link_url",
+]
 
 POLL_S = 0.05
 """Longest wait for input: the shared time base's staleness runs on this clock."""
-TCP_RETRY_S = 1.0
 STATS_PERIOD_S = 1.0
-MAX_TCP_PENDING = 65536
-"""Bytes waiting for a slow TCP peer at most; more is dropped (counted)."""
 MAX_UDP_PEERS = 8
 """A listening link answers the latest this many addresses it heard from."""
 READS_PER_WAKE = 64
-"""Datagrams read from one link before the others get their turn."""
+"""Datagrams (or chunks of frames) read from one link before the others get their turn."""
 
 
 def _errno_name(code: int | None) -> str:
     return errno.errorcode.get(code or 0, str(code))
 
 
-class LinkUrlError(ValueError):
-    pass
+@dataclass(frozen=True)
+class LinkUrl(link_transport.LinkUrl):
+    """``companion.link_transport``'s URL, with the names ``formation camera``'s command
+    line reads it by (``udpin:`` is ``udp:`` here too)."""
 
-
-@dataclass(frozen=True, slots=True)
-class LinkUrl:
-    kind: Literal["udp", "udpout", "tcp"]
-    host: str
-    port: int
+    @property
+    def kind(self) -> Scheme:
+        return self.scheme
 
     @property
     def text(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
+        """The normalised URL: the bridge's name of the link."""
+        return str(self)
 
 
 def parse_link_url(text: str) -> LinkUrl:
-    """``udp:HOST:PORT``, ``udpout:HOST:PORT`` or ``tcp:HOST:PORT``."""
-    kind, _, rest = text.partition(":")
-    host, _, port = rest.rpartition(":")
-    if kind not in ("udp", "udpout", "tcp") or not host or not port.isdigit():
-        raise LinkUrlError(
-            f"expected udp:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT, got {text!r}"
-        )
-    if not 0 < int(port) < 65536:
-        raise LinkUrlError(f"port {port} of {text!r} is not in 1..65535")
-    return LinkUrl(kind, host, int(port))  # type: ignore[arg-type]
+    """``companion.link_transport.parse_link_url``: ``udp:``/``udpin:``/``udpout:``/
+    ``tcp:HOST:PORT``; ``LinkUrlError`` (one line) otherwise."""
+    url = link_transport.parse_link_url(text)
+    return LinkUrl(url.scheme, url.host, url.port)
 
 
-class _Link:
-    """One vehicle URL's socket."""
+class _UdpListenPeers(UdpListenLink):
+    """``udp:`` bound as the companion's, answering each of the latest ``MAX_UDP_PEERS``
+    addresses heard from instead of the last one only."""
 
-    def __init__(self, url: LinkUrl) -> None:
-        self.url = url
-        self.counters: Counter[str] = Counter()
-        self.sock: socket.socket | None = None
+    def __init__(self, url: link_transport.LinkUrl) -> None:
+        super().__init__(url)
         self.peers: list[tuple[str, int]] = []
-        self.splitter = FrameSplitter()
-        self.stream_totals: Counter[str] = Counter()
-        """The splitter counters of the connections before this one."""
-        self.pending = b""
-        self.connecting = False
-        self.retry_at_s = 0.0
-        self.destination = (url.host, url.port)
 
-    def open(self) -> None:
-        if self.url.kind == "tcp":
-            return  # connected by ``tick``
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        sock.setblocking(False)
-        if self.url.kind == "udp":
-            try:
-                sock.bind(self.destination)
-            except OSError:
-                sock.close()
-                raise
-        else:
-            self.peers = [self.destination]
-        self.sock = sock
+    def receive(self, now_s: float) -> bytes | None:
+        try:
+            data, peer = self.sock.recvfrom(MAX_DATAGRAM)
+        except BlockingIOError:
+            return None
+        if peer not in self.peers:
+            self.counters["peers_heard"] += 1
+            self.peers = [*self.peers[1 - MAX_UDP_PEERS :], peer]
+        self.peer = peer
+        return data
 
-    def stats(self) -> dict[str, object]:
-        """Its counters; a TCP link's with what its streams' splitters handed out and
-        discarded, over all its connections."""
-        out: dict[str, object] = dict(sorted(self.counters.items()))
-        if self.url.kind == "tcp":
-            totals = Counter(self.stream_totals)
-            totals.update(self.splitter.counters())
-            out["stream"] = dict(totals)
-        return out
-
-    def tick(self, now_s: float, selector: selectors.BaseSelector) -> None:
-        """TCP: connect when due; finish a connection in progress."""
-        if self.url.kind != "tcp":
-            return
-        if self.sock is None and now_s >= self.retry_at_s:
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            sock.setblocking(False)
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            try:
-                code = sock.connect_ex(self.destination)
-            except OSError as exc:  # a host name that does not resolve
-                code = exc.errno or errno.EHOSTUNREACH
-            if code not in (0, errno.EINPROGRESS):
-                sock.close()
-                self._tcp_failed(now_s, code)
-                return
-            self.sock, self.connecting = sock, code != 0
-            selector.register(sock, selectors.EVENT_READ | selectors.EVENT_WRITE, self)
-            if code == 0:
-                self._tcp_connected(selector)
-
-    def writable(self, now_s: float, selector: selectors.BaseSelector) -> None:
-        assert self.sock is not None
-        if self.connecting:
-            code = self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_ERROR)
-            if code:
-                self._close(now_s, selector)
-                self._tcp_failed(now_s, code)
-                return
-            self._tcp_connected(selector)
-        self._flush(now_s, selector)
-
-    def _tcp_connected(self, selector: selectors.BaseSelector) -> None:
-        assert self.sock is not None
-        self.connecting = False
-        self.counters["tcp_connects"] += 1
-        selector.modify(self.sock, selectors.EVENT_READ, self)
-
-    def _tcp_failed(self, now_s: float, code: int) -> None:
-        self.counters[f"tcp_connect_failures_{_errno_name(code)}"] += 1
-        self.retry_at_s = now_s + TCP_RETRY_S
-
-    def _close(self, now_s: float, selector: selectors.BaseSelector) -> None:
-        if self.sock is not None:
-            with contextlib.suppress(KeyError, ValueError):
-                selector.unregister(self.sock)
-            self.sock.close()
-        self.sock, self.pending, self.connecting = None, b"", False
-        self.stream_totals.update(self.splitter.counters())
-        self.splitter = FrameSplitter()  # a frame cut by the close is no frame
-        self.retry_at_s = now_s + TCP_RETRY_S
-
-    def read(self, now_s: float, selector: selectors.BaseSelector) -> list[bytes]:
-        """What arrived: datagrams, or the stream's whole frames."""
-        assert self.sock is not None
-        if self.url.kind == "tcp":
-            if self.connecting:
-                return []
-            try:
-                data = self.sock.recv(65536)
-            except BlockingIOError:
-                return []
-            except OSError as exc:
-                data = b""
-                self.counters[f"tcp_errors_{_errno_name(exc.errno)}"] += 1
-            if not data:
-                self.counters["tcp_closed"] += 1
-                self._close(now_s, selector)
-                return []
-            frames = self.splitter.feed(data)
-            return [frames] if frames else []
-        out: list[bytes] = []
-        while len(out) < READS_PER_WAKE:
-            try:
-                data, address = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError as exc:  # e.g. ECONNREFUSED from an earlier udpout send
-                self.counters[f"receive_errors_{_errno_name(exc.errno)}"] += 1
-                return out
-            if self.url.kind == "udp" and address not in self.peers:
-                self.peers = [*self.peers[1 - MAX_UDP_PEERS :], address]
-            out.append(data)
-        return out
-
-    def send(self, data: bytes, now_s: float, selector: selectors.BaseSelector) -> None:
-        if self.sock is None or self.connecting or (self.url.kind == "udp" and not self.peers):
+    def send(self, data: bytes, now_s: float) -> bool:
+        if not self.peers:
             self.counters["unsent_no_peer"] += 1
-            return
-        if self.url.kind == "tcp":
-            if len(self.pending) + len(data) > MAX_TCP_PENDING:
-                self.counters["unsent_tcp_full"] += 1
-                return
-            self.pending += data
-            self._flush(now_s, selector)
-            return
+            return True
+        sent = True
         for peer in self.peers:
             try:
                 self.sock.sendto(data, peer)
-            except OSError as exc:
-                self.counters[f"send_errors_{_errno_name(exc.errno)}"] += 1
+            except OSError:
+                sent = False
+        return sent
 
-    def _flush(self, now_s: float, selector: selectors.BaseSelector) -> None:
-        if self.sock is None or not self.pending:
-            return
-        try:
-            sent = self.sock.send(self.pending)
-        except BlockingIOError:
-            sent = 0
-        except OSError as exc:
-            self.counters[f"send_errors_{_errno_name(exc.errno)}"] += 1
-            self._close(now_s, selector)
-            return
-        self.pending = self.pending[sent:]
-        events = selectors.EVENT_READ | (selectors.EVENT_WRITE if self.pending else 0)
-        selector.modify(self.sock, events, self)
+
+def _log_stderr(line: str) -> None:
+    print(f"formation camera: {line}", file=sys.stderr, flush=True)
+
+
+def _open(url: LinkUrl, now_s: float) -> LinkTransport:
+    if url.scheme == "udp":
+        return _UdpListenPeers(url)
+    return open_link(url, now_s, _log_stderr)
 
 
 class CameraStartError(Exception):
@@ -255,7 +158,9 @@ class CameraRunner:
         self.bridge = bridge
         self.stats_path = stats
         self.counters: Counter[str] = Counter()
-        self.links = {url.text: _Link(url) for url in links}
+        self.urls = {url.text: url for url in links}
+        self.links: dict[str, LinkTransport] = {}
+        """By URL text (the bridge's link names), once open."""
         self.stop = False
         self.opened = False
 
@@ -263,61 +168,82 @@ class CameraRunner:
         self.stop = True
 
     def run(self) -> int:
-        selector = selectors.DefaultSelector()
         camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._open(selector)
+            self._open()
             signal.signal(signal.SIGINT, self._stop)
             signal.signal(signal.SIGTERM, self._stop)
-            self._loop(selector, camera)
+            self._loop(camera)
         finally:
             if self.opened:
                 self._write_stats()
             camera.close()
             for link in self.links.values():
-                if link.sock is not None:
-                    link.sock.close()
-            selector.close()
+                link.close()
         return 0
 
-    def _open(self, selector: selectors.BaseSelector) -> None:
-        for link in self.links.values():
+    def _open(self) -> None:
+        now = time.monotonic()
+        for text, url in self.urls.items():
             try:
-                link.open()
-            except OSError as exc:
-                raise CameraStartError(f"{link.url.text}: {exc.strerror or exc}") from None
-            if link.sock is not None:
-                selector.register(link.sock, selectors.EVENT_READ, link)
+                self.links[text] = _open(url, now)
+            except LinkOpenError as exc:  # it names the host or the address
+                raise CameraStartError(str(exc)) from None
         self.opened = True
 
-    def _loop(self, selector: selectors.BaseSelector, camera: socket.socket) -> None:
+    def _loop(self, camera: socket.socket) -> None:
         next_stats_s = 0.0
         while not self.stop:
             now = time.monotonic()
+            due = self.bridge.next_timer()
+            # A TCP link's socket comes and goes (and its descriptor number with it):
+            # the poller is built afresh each round from what each link wants now.
+            poller = select.poll()
+            by_fd: dict[int, LinkTransport] = {}
             for link in self.links.values():
-                link.tick(now, selector)
-            wait = min(POLL_S, max(0.0, self.bridge.next_timer() - now))
-            for key, events in selector.select(wait):
-                link = key.data
-                now = time.monotonic()
-                if events & selectors.EVENT_WRITE:
-                    link.writable(now, selector)
-                if events & selectors.EVENT_READ and link.sock is not None:
-                    for data in link.read(now, selector):
-                        link.counters["received_bytes"] += len(data)
-                        self.bridge.receive(link.url.text, data, now)
-                self._send(camera, selector, now)
+                link_due = link.next_timer_s()
+                if link_due is not None and link_due <= now:
+                    link.handle_timer(now)  # TCP: connect again
+                    link_due = link.next_timer_s()
+                if link_due is not None:
+                    due = min(due, link_due)
+                wanted = link.poll_registration()
+                if wanted is not None:
+                    poller.register(*wanted)
+                    by_fd[wanted[0]] = link
+            wait_s = min(POLL_S, max(0.0, due - now))
+            for fd, _events in poller.poll(wait_s * 1000.0):
+                link = by_fd[fd]
+                self._read(link)
+                self._send(camera, time.monotonic())
             now = time.monotonic()
             self.bridge.handle_timer(now)
-            self._send(camera, selector, now)
+            self._send(camera, now)
             if self.stats_path is not None and now >= next_stats_s:
                 next_stats_s = now + STATS_PERIOD_S
                 self._write_stats()
 
-    def _send(self, camera: socket.socket, selector: selectors.BaseSelector, now: float) -> None:
+    def _read(self, link: LinkTransport) -> None:
+        """What waits on ``link`` (at most ``READS_PER_WAKE`` reads), to the bridge."""
+        text = str(link.url)
+        for _ in range(READS_PER_WAKE):
+            now = time.monotonic()
+            try:
+                data = link.receive(now)
+            except OSError as exc:  # e.g. ECONNREFUSED from an earlier udpout send
+                link.counters[f"receive_errors_{_errno_name(exc.errno)}"] += 1
+                return
+            if data is None:
+                return
+            link.counters["received_bytes"] += len(data)
+            self.bridge.receive(text, data, now)
+
+    def _send(self, camera: socket.socket, now: float) -> None:
         for out in self.bridge.take_outgoing():
             if isinstance(out, ToVehicle):
-                self.links[out.link].send(out.data, now, selector)
+                link = self.links[out.link]
+                if not link.send(out.data, now):
+                    link.counters["send_errors"] += 1
                 continue
             assert isinstance(out, ToCompanion)
             try:

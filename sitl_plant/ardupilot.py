@@ -93,12 +93,12 @@ from sitl_plant.config import ArduPlaneEmulation
 from sitl_plant.inner_loop import Bank, Longitudinal
 from sitl_plant.telemetry_messages import Kinematics
 
-MAV_CMD_GUIDED_CHANGE_SPEED = 43000
-"""ardupilotmega.xml (our generated dialect has only common.xml)."""
-MAV_CMD_GUIDED_CHANGE_ALTITUDE = 43001
-"""ardupilotmega.xml."""
-MAV_CMD_GUIDED_CHANGE_HEADING = 43002
-"""ardupilotmega.xml."""
+MAV_CMD_GUIDED_CHANGE_SPEED = int(mavlink.MAV_CMD_GUIDED_CHANGE_SPEED)
+"""43000: ardupilotmega.xml first, common.xml now (so the generated dialect has it)."""
+MAV_CMD_GUIDED_CHANGE_ALTITUDE = int(mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE)
+"""43001."""
+MAV_CMD_GUIDED_CHANGE_HEADING = int(mavlink.MAV_CMD_GUIDED_CHANGE_HEADING)
+"""43002."""
 GUIDED_COMMANDS = (
     MAV_CMD_GUIDED_CHANGE_SPEED,
     MAV_CMD_GUIDED_CHANGE_ALTITUDE,
@@ -128,9 +128,15 @@ ACCEPTED = int(mavlink.MAV_RESULT_ACCEPTED)
 DENIED = int(mavlink.MAV_RESULT_DENIED)
 FAILED = int(mavlink.MAV_RESULT_FAILED)
 
-RELATIVE_FRAMES = (mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,)
-AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL,)
-"""GUIDED_CHANGE_ALTITUDE's frames."""
+RELATIVE_FRAMES = (
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+)
+AMSL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+"""GUIDED_CHANGE_ALTITUDE's frames (ArduPlane's ``mavlink_coordinate_frame_to_location_alt_
+frame``); the terrain is flat at home's altitude here, so above terrain is above home."""
 REPOSITION_RELATIVE_FRAMES = (
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
     mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -349,13 +355,13 @@ class ArduPlane:
         return self._change_heading(p1, p2, p3)
 
     def _change_speed(self, speed_type: float, airspeed_m_s: float, accel_m_s2: float) -> int:
-        if speed_type != 0:
+        if not math.isfinite(speed_type) or int(speed_type) != 0:  # ArduPlane: int(param1)
             return DENIED
         if not self.airspeed_min_m_s <= airspeed_m_s <= self.airspeed_max_m_s:
             return FAILED
         self.airspeed_final_m_s = airspeed_m_s
-        if math.isfinite(accel_m_s2) and accel_m_s2 > 0:
-            self.airspeed_ramp_m_s2 = accel_m_s2
+        if math.isfinite(accel_m_s2) and accel_m_s2 != 0:  # ArduPlane: fabsf(param3)
+            self.airspeed_ramp_m_s2 = abs(accel_m_s2)
         else:
             self.airspeed_ramp_m_s2 = 0.0
             self.airspeed_target_m_s = airspeed_m_s
@@ -367,11 +373,9 @@ class ArduPlane:
         target = self._above_home(frame, z, RELATIVE_FRAMES, AMSL_FRAMES)
         if target is None:
             return DENIED
-        if self.altitude_final_m is not None and math.isclose(target, self.altitude_final_m):
-            return ACCEPTED  # already on its way there: nothing restarts
         self.altitude_final_m = target
-        fast = not math.isfinite(rate_m_s) or rate_m_s <= 0
-        self.altitude_rate_m_s = ALTITUDE_RATE_UNLIMITED_M_S if fast else rate_m_s
+        fast = not math.isfinite(rate_m_s) or rate_m_s == 0  # ArduPlane: fabsf(param3)
+        self.altitude_rate_m_s = ALTITUDE_RATE_UNLIMITED_M_S if fast else abs(rate_m_s)
         self.altitude_update_s = k.time_s
         return ACCEPTED
 

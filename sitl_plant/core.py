@@ -64,6 +64,7 @@ from sitl_plant.telemetry_messages import Kinematics
 from sitl_plant.vehicle import Vehicle
 
 _STAMP = struct.Struct(">Q")
+NOT_COMPANION_COMPONENTS = (AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID)
 MSG_ID_LOCAL_POSITION_NED = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_ID_ATTITUDE = mavlink.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_CAMERA_RELATIVE_BEARING = mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING
@@ -621,11 +622,15 @@ class PlantCore:
 
 
 def _from_vehicle_system(messages: list[MavMessage], sysid: int) -> bool:
-    """Whether any of ``messages`` comes from the vehicle's own system: a companion
-    computer shares its vehicle's system id, a ground-station tool on the same link
-    (e.g. on its TCP endpoint) does not, and must not start the lockstep wait for a
-    companion nor stand in for a restarted one."""
-    return any(m.get_srcSystem() == sysid for m in messages)
+    """Whether any of ``messages`` comes from the vehicle's companion: a companion
+    computer shares its vehicle's system id; a ground-station tool on the same link
+    (e.g. on its TCP endpoint) does not, nor is ``formation camera`` (the vehicle's id,
+    the camera component) or the autopilot itself a companion -- none of them may start
+    the lockstep wait for a companion or stand in for a restarted one."""
+    return any(
+        m.get_srcSystem() == sysid and m.get_srcComponent() not in NOT_COMPANION_COMPONENTS
+        for m in messages
+    )
 
 
 def _targets(msg: MavMessage) -> tuple[int, int] | None:

@@ -203,9 +203,13 @@ class Vehicle:
         return refusal is None
 
     def take_attitude_target(self, msg: MavMessage, now_s: float) -> bool:
-        """Handle a SET_ATTITUDE_TARGET addressed to this vehicle (only ArduPlane takes it)."""
+        """Handle a SET_ATTITUDE_TARGET addressed to this vehicle (only the emulated ArduPlane
+        takes it). A real PX4 flies one in offboard (roll and pitch, past TECS and guidance)
+        and counts it as offboard signal: not emulated here -- counted as
+        ``not_emulated`` on a px4 vehicle, ``unsupported`` on a generic one."""
         if self.ardupilot is None:
-            self.counters.ignored["set_attitude_target:unsupported"] += 1
+            cause = "not_emulated" if self.px4 is not None else "unsupported"
+            self.counters.ignored[f"set_attitude_target:{cause}"] += 1
             return False
         taken = self.ardupilot.attitude_target(msg, now_s)
         self.counters.attitude_targets_accepted += taken

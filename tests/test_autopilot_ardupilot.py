@@ -338,6 +338,31 @@ def test_guided_change_altitude_results() -> None:
     assert plane.altitude_final_m == pytest.approx(60.0)
     assert bench.command(alt, 0, 0, 0, 0, 0, 0, 80.0) == ACCEPTED  # COMMAND_LONG: z = param7
     assert plane.altitude_final_m == 80.0
+    # mavlink_coordinate_frame_to_location_alt_frame: the _INT frames and terrain (flat
+    # at home here) are taken as well
+    frames = {
+        mavlink.MAV_FRAME_GLOBAL_INT: HOME_ALT + 61,
+        mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: 62.0,
+        mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT: 63.0,
+        mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: 64.0,
+    }
+    for frame, z in frames.items():
+        assert bench.command(alt, 0, 0, 0, command_int=True, frame=frame, z=z) == ACCEPTED
+        assert plane.altitude_final_m == pytest.approx(z - HOME_ALT if z > HOME_ALT else z)
+
+
+def test_negative_rates_are_rates_and_a_fractional_speed_type_is_its_whole_part() -> None:
+    """ArduPlane reads fabsf(param3) and int(param1)."""
+    bench = ardupilot()
+    plane = bench.vehicle.ardupilot
+    assert plane is not None
+    speed = MAV_CMD_GUIDED_CHANGE_SPEED
+    assert bench.command(speed, 0.5, 24, -2.0, command_int=True) == ACCEPTED
+    assert plane.airspeed_ramp_m_s2 == 2.0
+    assert bench.command(speed, math.nan, 24, 0, command_int=True) == DENIED
+    alt = MAV_CMD_GUIDED_CHANGE_ALTITUDE
+    assert bench.command(alt, 0, 0, -3.0, command_int=True, z=HEIGHT + 20) == ACCEPTED
+    assert plane.altitude_rate_m_s == 3.0
 
 
 def climbed_in(seconds: float, rate_m_s: float) -> tuple[float, float]:

@@ -429,9 +429,10 @@ def test_wall_time_base_stamps_each_observer_on_its_own_clock(tmp_path: Path) ->
     ("vehicles", "problem"),
     [
         (["1=udp:127.0.0.1:9"], None),
+        (["1=udpin:127.0.0.1:9"], None),  # companion.link_transport's spelling too
         (["9=udp:127.0.0.1:9"], "has no UAV 9"),
-        (["1=serial:/dev/ttyS0"], "expected udp:HOST:PORT"),
-        (["1=tcp:127.0.0.1:70000"], "not in 1..65535"),
+        (["1=serial:/dev/ttyS0"], "expected udpout:HOST:PORT, udp:HOST:PORT or tcp:HOST:PORT"),
+        (["1=tcp:127.0.0.1:70000"], "within 1..65535"),
         (["one=udp:127.0.0.1:9"], "expected SYSID=URL"),
         (["1=udp:127.0.0.1:9", "1=tcp:127.0.0.1:9"], "1 is given twice"),
     ],

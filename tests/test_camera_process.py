@@ -99,8 +99,8 @@ def test_the_camera_process_over_tcp_and_udp_flies_case1_as_the_plants_camera(
         assert v["intervals_acknowledged"] == 2, v
     for sysid in (3, 4):
         link = stats["links"][vehicles[sysid]]
-        assert link["tcp_connects"] >= 1 and link["stream"]["frames"] > 0, link
-        assert link["stream"]["discarded_bytes"] == 0, link
+        assert link["connects"] >= 1 and link["stream_frames"] > 0, link
+        assert link["stream_discarded_bytes"] == 0, link
     # GLOBAL_POSITION_INT of UAVs 3 and 4 also comes on the ground-station link: refused
     # there, taken on TCP.
     assert stats["telemetry_refused"].get("wrong_link", 0) > 0

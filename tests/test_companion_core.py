@@ -458,7 +458,12 @@ def test_a_generic_companion_never_sends_px4s_offboard_number_to_an_arduplane() 
 
 
 def test_global_own_state_asks_for_its_stream_and_steps_on_global_position_int() -> None:
-    core = CompanionCore(follower(own_state_source="global"))
+    core = CompanionCore(
+        follower(
+            own_state_source="global",
+            home=dict(zip(("lat_deg", "lon_deg", "alt_m"), HOME, strict=True)),
+        )
+    )
     ap = Autopilot(core)
     core.handle_timer(0.0)  # its first HEARTBEAT carries the request
     assert [m.get_type() for m in ap.collect()] == ["HEARTBEAT", "COMMAND_LONG"]

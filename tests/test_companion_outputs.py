@@ -440,3 +440,10 @@ def test_a_push_over_asks_for_no_full_bank() -> None:
         assert abs(bank_angle_rad(12.0, a_z, 0.0, limit)) < 0.01
     assert bank_angle_rad(12.0, 5.0, 0.0, limit) == pytest.approx(limit)  # a real turn
     assert bank_angle_rad(0.0, 9.80665, 0.0, limit) == pytest.approx(math.radians(45.0))
+
+
+def test_a_global_own_state_needs_its_home_given() -> None:
+    with pytest.raises(ValueError, match="needs home"):
+        config("generic", own_state_source="global")
+    home = {"lat_deg": -35.36, "lon_deg": 149.16, "alt_m": 584.0}
+    assert config("generic", own_state_source="global", home=home).home.alt_m == 584.0

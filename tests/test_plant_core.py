@@ -396,7 +396,10 @@ def test_only_the_vehicles_own_system_counts_as_its_companion_being_heard() -> N
     core = PlantCore(plant_config(n=1))
     tool = MavCodec(255, 190)
     core.receive_link(0, tool.encode(heartbeat()))
+    camera = MavCodec(1, 100)  # formation camera speaks as the vehicle's camera
+    core.receive_link(0, camera.encode(heartbeat()))
     assert core.peer_heard == [False]
+    assert core.link_open == [True]  # but the link streams to them
     core.start()
     assert core.lockstep_pending() == []
     core.receive_link(0, MavCodec(1, 191).encode(heartbeat()))

@@ -69,8 +69,8 @@ Caveats: it is a parameter write, not a setpoint. It persists: saved to
 storage, it is the trim after a reboot, and it is the speed of position mode,
 of RTL and of the failsafes too (offboard loss included) -- a companion that
 stops should write back the value it found (PARAM_REQUEST_READ at
-engagement); that needs the PARAM_VALUE answers routed to the profile
-(``on_param_value``), and the companion core does not route them yet. The
+engagement), which this one does not do yet (the PARAM_VALUE answers reach
+``on_param_value``, which counts them and keeps the value in force). The
 target is a ground speed (the companion knows no wind), PX4 flies it as a
 calibrated airspeed.
 """
