@@ -10,21 +10,35 @@ no such table: MAVProxy shows ``Mode(196608)`` for it (tests/test_real_clients.p
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import pytest
+import yaml
 
 from tests.support.ports import free_udp_block
-from tests.support.processes import FORMATION, started
+from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
 from tests.test_real_clients import MavProxy
 
 pytestmark = [pytest.mark.processes, pytest.mark.clients]
 
 
+def tcp_listening(url: str) -> bool:
+    host, port = url.removeprefix("tcp:").rsplit(":", 1)
+    try:
+        socket.create_connection((host, int(port)), timeout=0.5).close()
+    except OSError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("link", ["gcs", "tcp"])
 def test_mavproxy_shows_arduplane_mode_names_and_switches_to_loiter_by_name(
-    tmp_path: Path,
+    tmp_path: Path, link: str
 ) -> None:
+    """Over the ground-station link, and over the vehicle's TCP endpoint as one connects to
+    ArduPilot SITL's SERIAL0 (``mavproxy.py --master tcp:127.0.0.1:5760``)."""
     vehicle = {
         "sysid": 1,
         "role": "leader",
@@ -36,14 +50,21 @@ def test_mavproxy_shows_arduplane_mode_names_and_switches_to_loiter_by_name(
         duration_s=120.0,
         vehicles=[vehicle],
         start={"armed": True, "mode": "offboard"},
-        network={"serve_tcp": "none"},
+        network={"serve_tcp": "ardupilot" if link == "tcp" else "none"},
     )
     scenario = write_scenario(tmp_path, data)
     gcs_port = free_udp_block(1)
     args = [*FORMATION, "plant", "--scenario", str(scenario), "--realtime"]
-    args += ["--out", str(tmp_path / "run"), "--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+    args += ["--out", str(tmp_path / "run")]
+    master = None
+    if link == "tcp":
+        master = f"tcp:127.0.0.1:{yaml.safe_load(scenario.read_text())['network']['tcp_base_port']}"
+    else:
+        args += ["--gcs", f"udpout:127.0.0.1:{gcs_port}"]
     with started(args, tmp_path, "plant") as plant:
-        proxy = MavProxy(gcs_port, tmp_path / "mavproxy.log")
+        if master is not None:
+            wait_until(lambda: tcp_listening(master), 15, "the plant's TCP endpoint")
+        proxy = MavProxy(gcs_port, tmp_path / "mavproxy.log", master)
         try:
             proxy.expect(lambda line: "Detected vehicle 1:1" in line, 15, "the vehicle")
             proxy.expect(lambda line: "Mode GUIDED" in line, 10, "GUIDED by name")

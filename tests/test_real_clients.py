@@ -115,14 +115,16 @@ def test_mavsdk_discovers_every_uav_reads_position_and_attitude_and_arms_one(
 class MavProxy:
     """A headless MAVProxy whose output is read as it comes."""
 
-    def __init__(self, port: int, log: Path) -> None:
+    def __init__(self, port: int, log: Path, master: str | None = None) -> None:
+        """Listening on ``udpin:127.0.0.1:PORT``, or connected to ``master`` if given."""
         exe = shutil.which("mavproxy.py", path=str(Path(sys.executable).parent))
         assert exe, "mavproxy.py is not installed (make test installs it)"
         self.log = log
         self.lines: queue.Queue[str] = queue.Queue()
         self.seen: list[str] = []
+        master = master or f"udpin:127.0.0.1:{port}"
         self.popen = subprocess.Popen(
-            [sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--no-state", "--nowait"],
+            [sys.executable, exe, f"--master={master}", "--no-state", "--nowait"],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
