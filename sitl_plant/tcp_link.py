@@ -9,10 +9,18 @@ runner's business) and, written whole, to every connected client.
 
 ArduPilot's SERIAL0 serves one client at a time; this listener takes
 several (a companion and a ground-station tool, say), all of them talking
-to the same vehicle as if each were its link. A client that disconnects, errs
-or does not read (its send buffer full: a frame cannot be half written) is
-dropped and counted; nothing here ever blocks the plant. Bytes that are no
-frame are counted by the splitter and dropped.
+to the same vehicle as if each were its link. Which of them is the
+companion's connection -- the one muted when the companion dies -- is told
+by the frames' headers, as ``PlantCore`` tells its companion by the decoded
+messages: one that carries a frame of the vehicle's own system id from a
+component that is neither the autopilot nor the camera
+(``NOT_COMPANION_COMPONENTS``). A ground-station tool (its own system id)
+or ``formation camera`` (the camera component) never is.
+
+A client that disconnects, errs or does not read (its send buffer full: a
+frame cannot be half written) is dropped and counted; nothing here ever
+blocks the plant. Bytes that are no frame are counted by the splitter and
+dropped.
 
 Runner code: it touches sockets, but no clock.
 """
@@ -25,8 +33,17 @@ from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from mavlink_dialect.stream import FrameSplitter
+from mavlink_dialect.framing import (
+    CHECKSUM_LEN,
+    HEADER_LEN,
+    IFLAG_SIGNED,
+    MAVLINK1_MARKER,
+    MAVLINK2_MARKER,
+    SIGNATURE_LEN,
+)
+from mavlink_dialect.stream import HEADER_LEN_V1, FrameSplitter
 from sitl_plant.config import VehicleConfig
+from sitl_plant.core import NOT_COMPANION_COMPONENTS
 
 READ_BYTES = 65536
 READS_PER_WAKE = 16
@@ -59,8 +76,8 @@ class _Endpoint:
     listener: socket.socket
     clients: list[_Client] = field(default_factory=list)
     counters: Counter[str] = field(default_factory=Counter)
-    last_sender: _Client | None = None
-    """The client a valid message came from last (the companion, as the UDP peer is)."""
+    companion: _Client | None = None
+    """The client the vehicle's companion spoke on last (``_from_companion``)."""
 
 
 COUNTERS = (
@@ -135,11 +152,12 @@ class TcpLinks:
 
     def companion_died(self, index: int) -> None:
         """Mute the connection the vehicle's companion spoke on (it may talk until its
-        SIGKILL lands; a restarted one connects anew)."""
+        SIGKILL lands; a restarted one connects anew). Other clients, a ground-station
+        tool's, talk and hear on."""
         endpoint = self.endpoints.get(index)
-        if endpoint is not None and endpoint.last_sender is not None:
-            endpoint.last_sender.muted = True
-            endpoint.last_sender = None
+        if endpoint is not None and endpoint.companion is not None:
+            endpoint.companion.muted = True
+            endpoint.companion = None
 
     # -- clients ------------------------------------------------------------------
 
@@ -183,8 +201,8 @@ class TcpLinks:
                 continue
             if client.muted:
                 endpoint.counters["bytes_from_dead_companions"] += len(chunk)
-            elif receive(client.index, chunk):
-                endpoint.last_sender = client
+            elif receive(client.index, chunk) and _from_companion(chunk, endpoint.sysid):
+                endpoint.companion = client
 
     def _drop(self, client: _Client, reason: str) -> None:
         endpoint = self.endpoints[client.index]
@@ -195,8 +213,8 @@ class TcpLinks:
             self._poller.unregister(fd)
         del self._clients[fd]
         endpoint.clients.remove(client)
-        if endpoint.last_sender is client:
-            endpoint.last_sender = None
+        if endpoint.companion is client:
+            endpoint.companion = None
         client.sock.close()
 
     @staticmethod
@@ -231,6 +249,29 @@ class TcpLinks:
             endpoint.clients.clear()
             endpoint.listener.close()
         self._clients.clear()
+
+
+def _from_companion(frames: bytes, sysid: int) -> bool:
+    """Whether any of ``frames`` (whole MAVLink 1 or 2 frames back to back, as
+    ``FrameSplitter.feed`` gives them) comes from vehicle ``sysid``'s companion: that
+    system id, a component other than the autopilot and the camera. MAVLink 2 has the
+    system and component ids at bytes 5 and 6, MAVLink 1 at bytes 3 and 4."""
+    start, size = 0, len(frames)
+    while start < size:
+        if frames[start] == MAVLINK2_MARKER and size - start >= HEADER_LEN:
+            ids = frames[start + 5], frames[start + 6]
+            end = start + HEADER_LEN + frames[start + 1] + CHECKSUM_LEN
+            if frames[start + 2] & IFLAG_SIGNED:
+                end += SIGNATURE_LEN
+        elif frames[start] == MAVLINK1_MARKER and size - start >= HEADER_LEN_V1:
+            ids = frames[start + 3], frames[start + 4]
+            end = start + HEADER_LEN_V1 + frames[start + 1] + CHECKSUM_LEN
+        else:
+            return False  # no frame: the splitter gives none of these
+        if ids[0] == sysid and ids[1] not in NOT_COMPANION_COMPONENTS:
+            return True
+        start = end
+    return False
 
 
 def _listen(host: str, port: int) -> socket.socket:

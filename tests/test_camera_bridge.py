@@ -4,6 +4,7 @@ what its command line refuses."""
 from __future__ import annotations
 
 import math
+import select
 import socket
 from pathlib import Path
 from typing import Any
@@ -460,6 +461,49 @@ def test_bad_command_lines_are_one_line_and_exit_2(
     assert err.count("\n") == 1 and err.startswith("formation camera: "), err
     # A valid command line whose udp port is taken fails at the bind, before it runs.
     assert (problem or "Address already in use") in err
+
+
+def test_the_cameras_links_are_the_companions_but_udp_answers_every_recent_peer() -> None:
+    """``formation camera`` opens its links with ``companion.link_transport``: TCP is its
+    reconnecting ``TcpLink``; ``udp:`` (or ``udpin:``) is bound as the companion's, but
+    answers each of the latest ``MAX_UDP_PEERS`` senders, not just the last one."""
+    from companion.link_transport import TcpLink, UdpOutLink
+    from formation.camera_runner import MAX_UDP_PEERS, _open, parse_link_url
+    from tests.support.ports import free_port_block, free_udp_block
+
+    tcp = _open(parse_link_url(f"tcp:127.0.0.1:{free_port_block(1)}"), 0.0)
+    udpout = _open(parse_link_url("udpout:127.0.0.1:9"), 0.0)
+    assert isinstance(tcp, TcpLink) and isinstance(udpout, UdpOutLink)
+    tcp.close()
+    udpout.close()
+    port = free_udp_block(1)
+    link = _open(parse_link_url(f"udpin:127.0.0.1:{port}"), 0.0)
+    peers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(MAX_UDP_PEERS + 1)]
+    try:
+        assert link.send(b"nobody yet", 0.0) and link.counters["unsent_no_peer"] == 1
+        for peer in peers:
+            peer.bind(("127.0.0.1", 0))
+            peer.settimeout(5)
+            peer.sendto(b"hello", ("127.0.0.1", port))
+            peer.sendto(b"again", ("127.0.0.1", port))  # a peer is one peer however often heard
+            for wanted in (b"hello", b"again"):
+                registration = link.poll_registration()
+                assert registration is not None
+                poller = select.poll()
+                poller.register(*registration)
+                assert poller.poll(5000), "the datagram never came"
+                assert link.receive(0.0) == wanted
+        assert link.counters["peers_heard"] == MAX_UDP_PEERS + 1
+        assert link.send(b"answer", 0.0)
+        for peer in peers[1:]:
+            assert peer.recv(100) == b"answer"
+        peers[0].setblocking(False)
+        with pytest.raises(BlockingIOError):  # the oldest one was forgotten
+            peers[0].recv(100)
+    finally:
+        link.close()
+        for peer in peers:
+            peer.close()
 
 
 def test_wall_time_base_carries_a_turning_observer_on_to_the_image_time(tmp_path: Path) -> None:

@@ -30,16 +30,20 @@ from companion.link_transport import (
 )
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.ports import CAMERA_COMPONENT_ID, COMPANION_COMPONENT_ID
 from mavlink_dialect.stream import FrameSplitter
-from sitl_plant.config import VehicleConfig
-from sitl_plant.tcp_link import TcpLinkError, TcpLinks
+from sitl_plant.config import PlantConfig, VehicleConfig
+from sitl_plant.core import Channel
+from sitl_plant.runner import PlantRunner
+from sitl_plant.tcp_link import ReceiveLink, TcpLinkError, TcpLinks
 from tests.support.ports import free_port_block, free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
 
 
-def heartbeat_frames(count: int, sysid: int = 1) -> list[bytes]:
-    codec = MavCodec(sysid, 1)
+def heartbeat_frames(count: int, sysid: int = 1, compid: int = 1) -> list[bytes]:
+    """An autopilot's heartbeats by default (system id 1, component 1)."""
+    codec = MavCodec(sysid, compid)
     return [
         codec.encode(mavlink.MAVLink_heartbeat_message(1, 12, 0, 0, 0, 3)) for _ in range(count)
     ]
@@ -224,7 +228,7 @@ class Delivered:
         return 1
 
 
-def serve(links: TcpLinks, poller: select.poll, delivered: Delivered, rounds: int = 5) -> None:
+def serve(links: TcpLinks, poller: select.poll, delivered: ReceiveLink, rounds: int = 5) -> None:
     for _ in range(rounds):
         for fd, _ in poller.poll(50):
             assert links.handles(fd)
@@ -244,7 +248,7 @@ def test_the_plant_serves_several_tcp_clients_and_drops_the_one_that_does_not_re
     try:
         serve(links, poller, delivered)
         assert links.stats()["1"]["clients_connected"] == 2
-        frame = heartbeat_frames(1)[0]
+        frame = heartbeat_frames(1, compid=COMPANION_COMPONENT_ID)[0]  # the companion's
         reader.sendall(frame[:6])
         serve(links, poller, delivered)
         assert delivered.chunks == []
@@ -273,7 +277,7 @@ def test_the_plant_serves_several_tcp_clients_and_drops_the_one_that_does_not_re
         tail = b""
         while not tail.endswith(b"still here"):
             tail += reader.recv(1 << 16)
-        links.companion_died(0)  # the reader was the last to send: muted from now on
+        links.companion_died(0)  # the reader spoke as the companion: muted from now on
         reader.sendall(frame)
         serve(links, poller, delivered)
         assert len(delivered.chunks) == 1
@@ -286,6 +290,101 @@ def test_the_plant_serves_several_tcp_clients_and_drops_the_one_that_does_not_re
         reader.close()
         sleeper.close()
         links.close()
+
+
+def test_a_tool_on_the_tcp_endpoint_is_not_muted_when_the_companion_dies(
+    tmp_path: Path,
+) -> None:
+    """A ground-station tool (system id 255) and ``formation camera`` (the vehicle's id,
+    the camera component) talk on the vehicle's TCP endpoint after its companion did.
+    When the companion dies (the plant's ``companion_died``, from a supervision line),
+    only the companion's connection is muted: the tool's bytes still reach the plant
+    and it hears the telemetry on."""
+    port = free_port_block(1)
+    config = PlantConfig.model_validate(
+        {
+            "name": "tcp-tool",
+            "dt_s": 0.01,
+            "duration_s": 10.0,
+            "seed": 0,
+            "vehicles": (vehicle(port),),
+        }
+    )
+    runner = PlantRunner(config, tmp_path, lockstep=True)
+    links = runner.tcp = TcpLinks(config.vehicles)
+    poller = select.poll()
+    links.attach(poller)
+    delivered: list[bytes] = []
+
+    def receive(index: int, data: bytes) -> int:
+        delivered.append(data)
+        return runner.core.receive_link(index, data)
+
+    def forward_telemetry() -> None:
+        for datagram in runner.core.take_outgoing():
+            if datagram.channel is Channel.LINK:
+                links.send(datagram.index, datagram.data)
+
+    (from_companion,) = heartbeat_frames(1, 1, COMPANION_COMPONENT_ID)
+    (from_tool,) = heartbeat_frames(1, 255, 190)
+    (from_camera,) = heartbeat_frames(1, 1, CAMERA_COMPONENT_ID)
+    companion, tool, camera = (socket.create_connection(("127.0.0.1", port)) for _ in "abc")
+    codec = MavCodec(255, 190)
+    try:
+        serve(links, poller, receive)
+        companion.sendall(from_companion)
+        serve(links, poller, receive)
+        tool.sendall(from_tool)
+        camera.sendall(from_camera)
+        serve(links, poller, receive)
+        assert delivered == [from_companion, from_tool, from_camera]
+        assert runner.core.peer_heard[0]
+
+        runner._control(["died", "1"])
+        assert runner.core.dead == {0}
+        companion.sendall(from_companion)  # until its SIGKILL lands
+        tool.sendall(from_tool)
+        serve(links, poller, receive)
+        assert delivered[3:] == [from_tool]
+        stats = links.stats()["1"]
+        assert stats["bytes_from_dead_companions"] == len(from_companion)
+        assert stats["clients_connected"] == 3
+
+        runner.core.start()
+        runner.core.step()
+        forward_telemetry()
+        tool.settimeout(5)
+        heard: list[Any] = []
+        while not heard:
+            heard = [m for m in codec.decode(tool.recv(1 << 16)).messages if m.get_srcSystem() == 1]
+        assert {m.get_srcComponent() for m in heard} == {1}  # the vehicle's telemetry
+    finally:
+        for sock in (companion, tool, camera):
+            sock.close()
+        links.close()
+
+
+@pytest.mark.parametrize(
+    ("sysid", "compid", "companion"),
+    [
+        (1, COMPANION_COMPONENT_ID, True),
+        (1, 1, False),  # the autopilot
+        (1, CAMERA_COMPONENT_ID, False),  # formation camera
+        (255, 190, False),  # a ground-station tool
+        (2, COMPANION_COMPONENT_ID, False),  # another vehicle's companion
+    ],
+)
+def test_the_companions_connection_is_told_by_mavlink1_and_2_headers(
+    sysid: int, compid: int, companion: bool
+) -> None:
+    from sitl_plant.tcp_link import _from_companion
+
+    (v2,) = heartbeat_frames(1, sysid, compid)
+    v1 = bytes([0xFE, 9, 0, sysid, compid, 0]) + bytes(9 + 2)  # header, payload, CRC
+    (autopilot,) = heartbeat_frames(1)
+    for frames in (v2, v1, autopilot + v2, v1 + autopilot):
+        assert _from_companion(frames, 1) is companion
+    assert not _from_companion(autopilot + autopilot, 1)
 
 
 def test_a_tcp_port_in_use_is_one_line() -> None:
