@@ -23,6 +23,7 @@ from formation.run_records import read_companion_stats, read_truth
 from formation.scenario import load_scenario
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
+from tests.support.autopilot_figures import assert_profile_figures
 from tests.support.formation_run import run_to_end
 from tests.support.scenarios import scenario_dict
 
@@ -42,9 +43,12 @@ def in_memory_truth(run_dir: Path) -> bytes:
 
 
 def fly(tmp: Path, name: str) -> tuple[Path, dict[str, Any], dict[str, Any]]:
+    """``formation run configs/NAME.yaml`` to its end; its figures are the README's."""
     out, code, output = run_to_end(tmp, scenario_dict(name), name, "--no-plots")
     assert code == 0, output
-    return out, json_of(out / "metrics.json"), json_of(out / "counters.json")
+    metrics = json_of(out / "metrics.json")
+    assert_profile_figures(name, metrics, load_scenario(out / "scenario.yaml"))
+    return out, metrics, json_of(out / "counters.json")
 
 
 def test_case1_on_emulated_arduplanes_settles_and_holds_the_formation(tmp_path: Path) -> None:
