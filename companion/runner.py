@@ -12,7 +12,9 @@ packet's arrival to the departure of the setpoint computed with it,
 and telemetry datagrams in, timers, datagrams out) per setpoint: the step's
 whole computation without the sockets, the same code ``formation bench``
 times in one process; ``link`` the link's URL and counters (TCP: connections,
-refusals, drops, what its stream splitter discarded).
+refusals, drops, what its stream splitter discarded); ``process`` its start-up
+(process start to its first datagram, ``ready_s``, and to its first setpoint)
+and its peak resident memory.
 
 Arrival is the kernel's receive timestamp of the datagram (``SO_TIMESTAMPNS``,
 read from ``recvmsg``'s ancillary data, on CLOCK_REALTIME), compared with
@@ -29,6 +31,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import resource
 import select
 import signal
 import socket
@@ -66,6 +70,24 @@ _ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
 
 ArrivalStamp = Literal["kernel_receive", "recv_return"]
 Ancillary = Sequence[tuple[int, int, bytes]]
+
+
+def process_age_s() -> float | None:
+    """Seconds since this process started (Linux: /proc/self/stat's start time against
+    /proc/uptime, 10 ms resolution); None where the platform does not tell."""
+    try:
+        with open("/proc/self/stat") as stat, open("/proc/uptime") as uptime:
+            fields = stat.read().rsplit(")", 1)[1].split()
+            started_ticks = int(fields[19])  # field 22, starttime, counted from field 3
+            up_s = float(uptime.read().split()[0])
+        return max(0.0, up_s - started_ticks / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def peak_resident_kb() -> int:
+    """The process's peak resident memory (``ru_maxrss``: KiB on Linux)."""
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 class CompanionStartError(Exception):
@@ -186,6 +208,11 @@ class CompanionRunner:
         """Latency samples dropped because the real-time clock stepped back."""
         self.send_errors = 0
         self._setpoints_seen = 0
+        self.ready_s: float | None = None
+        """Process start to its first datagram out (imports done, sockets open)."""
+        self.first_setpoint_s: float | None = None
+        """Process start to its first setpoint (in lockstep: once the plant steps, which
+        waits for every companion)."""
 
     def run(self) -> int:
         net = self.config.network
@@ -303,7 +330,11 @@ class CompanionRunner:
         for datagram in outgoing:
             if not link.send(datagram, now):
                 self.send_errors += 1
+        if outgoing and self.ready_s is None:
+            self.ready_s = process_age_s()
         if self.core.setpoints_sent != self._setpoints_seen:
+            if self.first_setpoint_s is None:
+                self.first_setpoint_s = process_age_s()
             self._setpoints_seen = self.core.setpoints_sent
             self.solve_us.append(self.core.last_solve_time_us)
             self.core_us.append(self._core_ns // 1000)
@@ -328,6 +359,11 @@ class CompanionRunner:
             "solve_time_us": _percentiles(self.solve_us),
             "core_time_us": _percentiles(self.core_us),
             "link": self.link.stats() if self.link is not None else {"url": str(self.url)},
+            "process": {
+                "ready_s": self.ready_s,
+                "first_setpoint_s": self.first_setpoint_s,
+                "peak_resident_kb": peak_resident_kb(),
+            },
         }
         self.stats_path.parent.mkdir(parents=True, exist_ok=True)
         self.stats_path.write_text(json.dumps(stats, indent=2) + "\n")

@@ -72,6 +72,12 @@ class BenchResult:
     late_or_missed: int
     arrival_stamps: frozenset[str] = frozenset()
     """The companions' ``camera_arrival_stamp`` values (none in one process)."""
+    companion_peak_mb: float | None = None
+    """Processes: the largest companion's peak resident memory."""
+    companion_ready_s: float | None = None
+    """Processes: the slowest companion's start, process start to its first datagram."""
+    plant_peak_mb: float | None = None
+    """Processes: the plant's peak resident memory."""
 
     @property
     def steps_per_s(self) -> float:
@@ -139,6 +145,16 @@ def _pooled(run_dir: Path, key: str) -> dict[str, float | None]:
     return worst
 
 
+def _process_worst(run_dir: Path, key: str) -> float | None:
+    """The largest ``process.KEY`` over the companions' stats (None if none says)."""
+    values = [
+        value
+        for path in sorted(run_dir.glob("companion-*.json"))
+        if (value := (json.loads(path.read_text()).get("process") or {}).get(key)) is not None
+    ]
+    return max(values) if values else None
+
+
 def _arrival_stamps(run_dir: Path) -> frozenset[str]:
     stamps = (
         json.loads(path.read_text()).get("camera_arrival_stamp")
@@ -180,7 +196,14 @@ def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool)
         _pooled(outcome.run_dir, "solve_time_us"),
         int(missed),
         _arrival_stamps(outcome.run_dir),
+        _mb(_process_worst(outcome.run_dir, "peak_resident_kb")),
+        _process_worst(outcome.run_dir, "ready_s"),
+        _mb(runner.get("peak_resident_kb")),
     )
+
+
+def _mb(kb: float | None) -> float | None:
+    return None if kb is None else kb / 1024.0
 
 
 class CoreTimer:
@@ -283,7 +306,41 @@ def format_results(results: list[BenchResult], dt_s: float) -> str:
     stamps = sorted(set().union(*(r.arrival_stamps for r in results)))
     for stamp in stamps:
         lines.append(f"cam->sp: from {ARRIVAL_STAMPS.get(stamp, stamp)} to after the sendto")
+    measured = [r for r in results if r.companion_peak_mb is not None]
+    if measured:
+        lines.append("")
+        lines.append(
+            f"{'scenario':10} {'UAVs':>4} {'how':12} {'companion MB':>12} "
+            f"{'companion ready s':>17} {'plant MB':>8}"
+        )
+        for r in measured:
+            ready = "-" if r.companion_ready_s is None else f"{r.companion_ready_s:.2f}"
+            plant = "-" if r.plant_peak_mb is None else f"{r.plant_peak_mb:.0f}"
+            lines.append(
+                f"{r.label:10} {r.uavs:>4} {r.mode:12} {r.companion_peak_mb:>12.0f} "
+                f"{ready:>17} {plant:>8}"
+            )
+        lines.append(
+            "companion MB: the largest companion's peak resident memory; ready: the slowest "
+            "companion's process start to its first datagram (imports, sockets)"
+        )
     return "\n".join(lines)
+
+
+def results_json(results: list[BenchResult], dt_s: float) -> str:
+    """The results as JSON, one object per run, with the derived speeds."""
+    rows = []
+    for r in results:
+        row: dict[str, Any] = {
+            k: (sorted(v) if isinstance(v, frozenset) else v) for k, v in vars(r).items()
+        }
+        row.update(
+            steps_per_s=r.steps_per_s,
+            real_time_factor=r.steps_per_s * dt_s,
+            command_real_time_factor=r.command_steps_per_s * dt_s,
+        )
+        rows.append(row)
+    return json.dumps({"dt_s": dt_s, "runs": rows}, indent=2)
 
 
 def run_bench(
@@ -293,6 +350,7 @@ def run_bench(
     realtime: bool,
     out: Path,
     loopback: bool = False,
+    as_json: bool = False,
 ) -> str:
     out.mkdir(parents=True, exist_ok=True)
     results: list[BenchResult] = []
@@ -310,7 +368,10 @@ def run_bench(
         results.append(bench_in_memory(label, data))
         if realtime:
             results.append(bench_processes(label, data, out, lockstep=False))
-    parts = [format_results(results, float(cases[0][1]["dt_s"]))] if cases else []
+    dt_s = float(cases[0][1]["dt_s"]) if cases else 0.01
+    if as_json:
+        return results_json(results, dt_s)
+    parts = [format_results(results, dt_s)] if cases else []
     if loopback:
         from formation.loopback import format_costs, measure_all
 

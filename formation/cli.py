@@ -257,6 +257,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
             realtime=args.realtime,
             out=Path(args.out),
             loopback=args.loopback,
+            as_json=args.json,
         )
     )
     return 0
@@ -391,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="also what a loopback datagram between two processes costs",
     )
     bench.add_argument("--out", default="runs/bench", metavar="DIR")
+    bench.add_argument(
+        "--json", action="store_true", help="the results as JSON (one object per run)"
+    )
     bench.set_defaults(func=cmd_bench)
     camera_cli.add_parser(sub)
     return parser

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import resource
 import select
 import signal
 import socket
@@ -406,6 +407,7 @@ class PlantRunner:
             "mode": "lockstep" if self.lockstep else "realtime",
             "sim_time_s": sim,
             "wall_s": wall,
+            "peak_resident_kb": int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),
             "real_time_factor": sim / wall if wall > 0 else None,
             **self.counters,
         }

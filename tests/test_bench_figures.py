@@ -3,6 +3,7 @@ camera arrival was timed, the companion core's time per step, the loopback costs
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import pytest
@@ -80,3 +81,28 @@ def test_a_loopback_exchange_gives_a_round_trip_longer_than_its_send() -> None:
     text = loopback.format_costs([cost])
     assert "round trip us" in text
     assert text.splitlines()[-1].split()[:3] == [*cost.placement.split(), "none"]
+
+
+def test_memory_and_start_up_of_process_runs_are_tabled_and_in_the_json() -> None:
+    runs = [
+        result("processes", companion_peak_mb=47.6, companion_ready_s=0.42, plant_peak_mb=80.2),
+        result("one process"),
+    ]
+    text = bench.format_results(runs, 0.01)
+    table = text.split("\n\n")[-1].splitlines()
+    assert "companion MB" in table[0]
+    assert table[1].split()[-3:] == ["48", "0.42", "80"]
+    assert len(table) == 3  # the one-process run has no process figures
+    data = json.loads(bench.results_json(runs, 0.01))
+    first, second = data["runs"]
+    assert (first["companion_peak_mb"], first["companion_ready_s"]) == (47.6, 0.42)
+    assert first["real_time_factor"] == pytest.approx(5.0)  # 1000 steps of 10 ms in 2 s
+    assert second["companion_peak_mb"] is None
+
+
+def test_a_companion_reports_its_start_up_and_peak_memory() -> None:
+    from companion.runner import peak_resident_kb, process_age_s
+
+    age = process_age_s()
+    assert age is not None and 0.0 < age < 24 * 3600.0  # this test process
+    assert peak_resident_kb() > 1000
