@@ -5,15 +5,20 @@ pluggable :class:`ProcessModel` adds); the constant-velocity model of
 Eqs. (4)/(6) is provided, with piecewise-constant white-acceleration process
 noise (the acceleration is constant over each prediction, zero-mean, with
 standard deviation sigma_a in m/s^2 -- the unit the scenarios give it in).
-The filter is filterpy's ``ExtendedKalmanFilter``; this module feeds it
-the measurement model docs/paper-notes.md fixes (Eqs. 7-9 as printed mix up B and H):
+The filter is filterpy's ``ExtendedKalmanFilter`` rewritten in plain numpy
+(:class:`_ExtendedKalmanFilter`), operation for operation in the paths used here
+so that every double is the same: a companion runs on small computers, and
+``filterpy.kalman`` imports ``scipy.stats`` (about 100 MB and 0.7 s) for a
+likelihood this estimator never asks for (issue 11). ``Q`` is filterpy's
+``Q_discrete_white_noise`` the same way. This module feeds the filter the
+measurement model docs/paper-notes.md fixes (Eqs. 7-9 as printed mix up B and H):
 
 * ``z = (range, azimuth, elevation)`` of ``rel = p_neighbour - p_own`` in the
   observer's body frame, which is its velocity frame (roll 0, pitch gamma,
   yaw chi; axes as in ``mavlink_dialect.setpoint``);
   ``azimuth = atan2(y_b, x_b)``, ``elevation = atan2(-z_b, hypot(x_b, y_b))``;
 * residual ``z - h(x_pred)`` with the angles wrapped into (-pi, pi] through
-  filterpy's ``residual=`` hook; analytic 3 x N Jacobian (zero velocity
+  the filter's ``residual=`` hook (filterpy's); analytic 3 x N Jacobian (zero velocity
   columns); ``R = diag(range_std^2, angle_std^2, angle_std^2)`` from the
   measurement's own standard deviations.
 
@@ -43,8 +48,6 @@ from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import ExtendedKalmanFilter
 
 from mavlink_dialect.telemetry import wrap_pi
 
@@ -141,11 +144,12 @@ class ConstantVelocityModel:
         return f
 
     def Q(self, dt_s: float) -> FloatArray:
-        """``sigma_a^2 G G^T``, positions first."""
-        q = Q_discrete_white_noise(
-            dim=2, dt=dt_s, var=self.accel_noise_std_m_s2**2, block_size=3, order_by_dim=False
-        )
-        return np.asarray(q, dtype=np.float64)
+        """``sigma_a^2 G G^T``, positions first: filterpy's ``Q_discrete_white_noise(dim=2,
+        block_size=3, order_by_dim=False)``, its roundings included (each entry of the 2 x 2
+        block, then times the variance)."""
+        var = self.accel_noise_std_m_s2**2
+        block = np.array([[0.25 * dt_s**4, 0.5 * dt_s**3], [0.5 * dt_s**3, dt_s**2]])
+        return np.kron(block, np.eye(3)) * var
 
     def initial_covariance(
         self, position_cov_m2: FloatArray, velocity_std_m_s: float
@@ -373,31 +377,50 @@ def inverse_3x3(m: FloatArray) -> FloatArray:
     )
 
 
-class _ExtendedKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
-    """filterpy's EKF without a control input and with a cheaper update.
+class _ExtendedKalmanFilter:
+    """filterpy's ``ExtendedKalmanFilter`` as this estimator uses it, in plain numpy.
 
-    ``predict_x`` is filterpy's documented extension point; the stock one adds
-    ``dot(B, u)`` of the unused control input on every prediction. ``update``
-    is filterpy's own (the Joseph form, the same attributes left behind), but
-    inverts the 3 x 3 innovation covariance in closed form and copies ``z``
-    instead of deep-copying it: ``scipy.linalg.inv`` of a 3 x 3 costs 5.8 us
-    here, the closed form 2 us, in an update of about 15 us that runs for
-    every camera frame of every UAV. tests/test_estimator.py checks it against
-    filterpy's update.
+    The same attributes and the same operations in the same order (filterpy 2.0.0,
+    kalman/EKF.py), so the doubles are filterpy's: ``predict`` is filterpy's with its
+    ``predict_x`` overridden to drop ``dot(B, u)`` of the unused control input (the
+    documented extension point; ``B u`` is zero); ``update`` is filterpy's (the Joseph
+    form, the same attributes left behind) but inverts the 3 x 3 innovation covariance
+    in closed form and copies ``z`` instead of deep-copying it: ``scipy.linalg.inv`` of
+    a 3 x 3 costs 5.8 us here, the closed form 2 us, in an update of about 15 us that
+    runs for every camera frame of every UAV. Left out: the control input, the
+    likelihood and Mahalanobis properties (filterpy computes them with ``scipy.stats``)
+    and ``predict_update``. tests/test_estimator.py checks it against filterpy.
     """
 
-    x: FloatArray
-    F: FloatArray
-    P: FloatArray
-    R: FloatArray
-    S: FloatArray
-    SI: FloatArray
-    K: FloatArray
-    y: FloatArray
-    z: FloatArray
+    def __init__(self, dim_x: int, dim_z: int) -> None:
+        self.dim_x = dim_x
+        self.dim_z = dim_z
+        self.x: FloatArray = np.zeros((dim_x, 1))
+        self.P: FloatArray = np.eye(dim_x)
+        self.F: FloatArray = np.eye(dim_x)
+        self.R: FloatArray = np.eye(dim_z)
+        self.Q: FloatArray = np.eye(dim_x)
+        self.y: FloatArray = np.zeros((dim_z, 1))
+        self.z: FloatArray = np.full((dim_z, 1), np.nan)
+        self.K: FloatArray = np.zeros((dim_x, 1))
+        self.S: FloatArray = np.zeros((dim_z, dim_z))
+        self.SI: FloatArray = np.zeros((dim_z, dim_z))
+        self._I: FloatArray = np.eye(dim_x)
+        self.x_prior: FloatArray = self.x.copy()
+        self.P_prior: FloatArray = self.P.copy()
+        self.x_post: FloatArray = self.x.copy()
+        self.P_post: FloatArray = self.P.copy()
 
-    def predict_x(self, u: object = 0) -> None:
+    def predict_x(self) -> None:
+        """filterpy's, without the control input."""
         self.x = self.F @ self.x
+
+    def predict(self) -> None:
+        """filterpy's ``predict``: ``P = dot(F, P).dot(F.T) + Q`` (np.dot, as filterpy)."""
+        self.predict_x()
+        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
+        self.x_prior = np.copy(self.x)
+        self.P_prior = np.copy(self.P)
 
     def update(
         self,
@@ -420,9 +443,6 @@ class _ExtendedKalmanFilter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.x = self.x + self.K @ self.y
         I_KH = self._I - self.K @ H
         self.P = I_KH @ self.P @ I_KH.T + self.K @ R @ self.K.T
-        self._log_likelihood = None
-        self._likelihood = None
-        self._mahalanobis = None
         self.z = np.array(z, copy=True)
         self.x_post = self.x.copy()
         self.P_post = self.P.copy()
@@ -461,7 +481,7 @@ class NeighbourEstimator:
         self._pos_idx = model.position_indices
         self._vel_idx = model.velocity_indices
         self._ekf = _ExtendedKalmanFilter(dim_x=dim, dim_z=3)
-        # Reused every update: filterpy copies z and only reads H, hx and R.
+        # Reused every update: the filter copies z and only reads H, hx and R.
         self._H = np.zeros((3, dim))
         self._hx = np.zeros((3, 1))
         self._z = np.zeros((3, 1))
@@ -581,7 +601,7 @@ class NeighbourEstimator:
         nis = _quadratic_form(ekf.y[:, 0].tolist(), ekf.SI.tolist())
         self._last_nis = nis
         if not nis <= self._params.nis_gate:  # a NaN NIS fails the gate too
-            # filterpy assigns new arrays in update, so the predicted ones are intact.
+            # update assigns new arrays, so the predicted ones are intact.
             ekf.x, ekf.P = x_pred, p_pred
             self._rejected += 1
             self._consecutive_rejections += 1

@@ -543,3 +543,25 @@ def test_the_cheaper_update_is_filterpys_update(seed: int) -> None:
         f.update(z, lambda _x: h, lambda _x: hx)
     for name in ("x", "P", "S", "SI", "K", "y", "z", "x_post", "P_post"):
         assert np.allclose(getattr(ours, name), getattr(theirs, name), rtol=1e-10, atol=1e-12), name
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_predict_and_q_are_filterpys_bit_for_bit(seed: int) -> None:
+    from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    from companion.estimator import ConstantVelocityModel, _ExtendedKalmanFilter
+
+    rng = np.random.default_rng(seed)
+    dt, sigma = float(rng.uniform(1e-3, 0.5)), float(rng.uniform(0.1, 5.0))
+    model = ConstantVelocityModel(accel_noise_std_m_s2=sigma)
+    theirs_q = Q_discrete_white_noise(dim=2, dt=dt, var=sigma**2, block_size=3, order_by_dim=False)
+    assert np.array_equal(model.Q(dt), theirs_q)
+    ours, theirs = _ExtendedKalmanFilter(dim_x=6, dim_z=3), ExtendedKalmanFilter(dim_x=6, dim_z=3)
+    a = rng.normal(size=(6, 6))
+    x, p = rng.normal(size=(6, 1)), a @ a.T + np.eye(6)
+    for f in (ours, theirs):
+        f.x, f.P, f.F, f.Q = x.copy(), p.copy(), model.F(dt), model.Q(dt)
+        f.predict()
+    for name in ("x", "P", "x_prior", "P_prior"):
+        assert np.array_equal(getattr(ours, name), getattr(theirs, name)), name
