@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
-from scipy.linalg._matfuncs_expm import pick_pade_structure
 
 from companion.differentiator import (
     DifferentiatorForm,
@@ -201,45 +200,13 @@ def test_parameters_are_validated() -> None:
         DifferentiatorParams(r_per_s=1.0, dt_s=-1.0)
 
 
-def _scipy_cases() -> list[tuple[tuple[float, float], tuple[float, float]]]:
-    cases = []
-    for r in np.geomspace(0.01, 1e4, 30):
-        for t in np.geomspace(1e-4, 1.0, 20):
-            for c0, c1 in ((2.0 * r * r, r), (r * r, 2.0 * r)):
-                cases.append(((0.0 * t, 1.0 * t), (-c0 * t, -c1 * t)))
-    rng = np.random.default_rng(11)
-    for _ in range(600):
-        m = rng.normal(size=(2, 2)) * 10 ** rng.uniform(-3, 1.5)
-        cases.append(((float(m[0, 0]), float(m[0, 1])), (float(m[1, 0]), float(m[1, 1]))))
-    return cases
-
-
-def test_expm_2x2_is_scipys_expm_bit_for_bit() -> None:
-    # Every Pade order (3, 5, 7, 9, 13) and scalings from 0 to about 14 are covered.
-    from companion.differentiator import expm_2x2
-
-    orders = set()
-    for a in _scipy_cases():
-        assert [list(row) for row in expm_2x2(a)] == scipy.linalg.expm(np.array(a)).tolist(), a
-        am = np.empty((5, 2, 2))
-        am[0] = a
-        orders.add(int(pick_pade_structure(am)[0]))
-    assert orders == {3, 5, 7, 9, 13}
-
-
-@pytest.mark.parametrize(
-    ("r", "dt", "form"),
-    [
-        (20.0, 0.01, DifferentiatorForm.PAPER),
-        (10.0, 0.02, DifferentiatorForm.PAPER),
-        (20.0, 0.01, DifferentiatorForm.CRITICAL),
-    ],
-)
-def test_transition_matrix_is_scipys_for_the_scenarios(
+@pytest.mark.parametrize("form", list(DifferentiatorForm))
+@pytest.mark.parametrize("r", [0.1, 1.0, 5.0, 10.0, 20.0, 50.0, 400.0])
+@pytest.mark.parametrize("dt", [1e-4, 0.001, 0.01, 0.02, 0.1])
+def test_the_closed_form_transition_matrix_is_scipys_expm(
     r: float, dt: float, form: DifferentiatorForm
 ) -> None:
     c0, c1 = (2.0 * r * r, r) if form is DifferentiatorForm.PAPER else (r * r, 2.0 * r)
-    ad = transition_matrix(DifferentiatorParams(r_per_s=r, dt_s=dt, form=form))
-    assert [list(row) for row in ad] == scipy.linalg.expm(
-        np.array([[0.0, 1.0], [-c0, -c1]]) * dt
-    ).tolist()
+    ad = np.array(transition_matrix(DifferentiatorParams(r_per_s=r, dt_s=dt, form=form)))
+    expected = scipy.linalg.expm(np.array([[0.0, 1.0], [-c0, -c1]]) * dt)
+    assert ad == pytest.approx(expected, rel=1e-12, abs=1e-15)
