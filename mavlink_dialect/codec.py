@@ -39,6 +39,8 @@ from mavlink_dialect.framing import (
     MAVLINK2_MARKER,
     SIGNATURE_LEN,
     carried_checksum,
+    layout_of,
+    layout_of_class,
     message_id,
 )
 from mavlink_dialect.generated import formation as mavlink
@@ -163,7 +165,7 @@ class MavCodec:
         Like ``message.pack``, this also leaves the frame's header, payload,
         bytes and CRC on the message (``get_msgbuf()`` and friends).
         """
-        layout = LAYOUTS_BY_CLASS.get(type(message))
+        layout = LAYOUTS_BY_CLASS.get(type(message)) or layout_of_class(type(message))
         if layout is None or self._signed_link:
             return self._encode_with_pymavlink(message)
         mav = self._mav
@@ -192,7 +194,7 @@ class MavCodec:
         values raises ``TypeError``; a value that does not fit its type
         raises ``struct.error``, as ``pack`` does.
         """
-        layout = LAYOUTS.get(msg_id)
+        layout = LAYOUTS.get(msg_id) or layout_of(msg_id)
         if layout is None:
             raise ValueError(f"message id {msg_id} is not in the formation dialect")
         if self._signed_link:
@@ -274,7 +276,7 @@ class MavCodec:
     ) -> None:
         """One unsigned MAVLink 2 frame, filed as ``MAVLink.decode`` and ``_sort`` would."""
         msg_id = message_id(data, start)
-        layout = LAYOUTS.get(msg_id)
+        layout = LAYOUTS.get(msg_id) or layout_of(msg_id)
         if layout is None:
             errors.append(DecodeError(DecodeErrorKind.UNKNOWN_MESSAGE, f"UNKNOWN_{msg_id}"))
             return

@@ -7,14 +7,14 @@ same work is one ``struct`` call per payload and per header and one
 ``fastcrc`` call per checksum (the CRC pymavlink itself uses), driven by a
 ``MessageLayout`` built once, at import, for every class in ``mavlink_map``
 from the metadata mavgen wrote into it (``unpacker``, ``orders``,
-``lengths``, ``array_lengths``, ``crc_extra``, ...).
+``lengths``, ``array_lengths``, ``crc_extra``, ...), each when first used.
 
 The per-field work is compiled, at import, into three straight-line
 functions per message, written as mavgen writes ``pack`` and ``__init__``:
 it keeps the generated code's exact semantics (``o.field[i]`` for array
 elements, ``_<name>_raw`` for ``char`` fields) and, measured, saves up to
 ~1 us per message over a table-driven version (``itemgetter``/``attrgetter``
-and ``__init__``). Compiling all 212 messages costs ~50-80 ms at import.
+and ``__init__``). Compiling all 212 messages costs ~50-80 ms, so each is compiled on first use.
 
 The results are byte for byte what ``message.pack(mav)`` gives and objects
 equal to what ``MAVLink.decode`` returns: instances of the generated class
@@ -229,10 +229,32 @@ def _layout(cls: type[Any]) -> MessageLayout:
     )
 
 
-LAYOUTS: dict[int, MessageLayout] = {
-    msg_id: _layout(cls) for msg_id, cls in mavlink.mavlink_map.items()
-}
-"""Every message of the dialect, by id."""
-LAYOUTS_BY_CLASS: dict[type[Any], MessageLayout] = {
-    layout.cls: layout for layout in LAYOUTS.values()
-}
+LAYOUTS: dict[int, MessageLayout] = {}
+"""The layouts built so far, by message id: look one up with ``LAYOUTS.get(msg_id) or
+layout_of(msg_id)``. Each is built on first use -- compiling all 212 at import cost
+every process ~60 ms, and a companion uses a dozen (issue 11)."""
+LAYOUTS_BY_CLASS: dict[type[Any], MessageLayout] = {}
+"""The same, by generated class: ``LAYOUTS_BY_CLASS.get(cls) or layout_of_class(cls)``."""
+
+
+def layout_of(msg_id: int) -> MessageLayout | None:
+    """The layout of a message of the dialect (built and kept on first use); None for an
+    id the dialect does not have."""
+    layout = LAYOUTS.get(msg_id)
+    if layout is None:
+        cls = mavlink.mavlink_map.get(msg_id)
+        if cls is None:
+            return None
+        layout = LAYOUTS[msg_id] = LAYOUTS_BY_CLASS[cls] = _layout(cls)
+    return layout
+
+
+def layout_of_class(cls: type[Any]) -> MessageLayout | None:
+    """The layout of a generated message class (None for a class of another dialect)."""
+    layout = LAYOUTS_BY_CLASS.get(cls)
+    if layout is None:
+        msg_id = getattr(cls, "id", None)
+        if not isinstance(msg_id, int) or mavlink.mavlink_map.get(msg_id) is not cls:
+            return None
+        layout = layout_of(msg_id)
+    return layout

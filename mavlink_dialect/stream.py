@@ -39,6 +39,7 @@ from mavlink_dialect.framing import (
     MAVLINK2_MARKER,
     SIGNATURE_LEN,
     MessageLayout,
+    layout_of,
 )
 
 HEADER_LEN_V1 = 6
@@ -104,7 +105,8 @@ class FrameSplitter:
             if flags & ~IFLAG_SIGNED:
                 return start
             length = buf[start + 1]
-            layout = LAYOUTS.get(buf[start + 7] | buf[start + 8] << 8 | buf[start + 9] << 16)
+            msg_id = buf[start + 7] | buf[start + 8] << 8 | buf[start + 9] << 16
+            layout = LAYOUTS.get(msg_id) or layout_of(msg_id)
             end = start + HEADER_LEN + length + CHECKSUM_LEN
             if flags & IFLAG_SIGNED:
                 end += SIGNATURE_LEN
@@ -113,7 +115,7 @@ class FrameSplitter:
             if size - start < HEADER_LEN_V1:
                 return None
             length = buf[start + 1]
-            layout = LAYOUTS.get(buf[start + 5])
+            layout = LAYOUTS.get(buf[start + 5]) or layout_of(buf[start + 5])
             end = crc_end = start + HEADER_LEN_V1 + length + CHECKSUM_LEN
         else:
             return start

@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mavlink_dialect.codec import DecodeErrorKind, MavCodec, Signing
-from mavlink_dialect.framing import LAYOUTS
+from mavlink_dialect.framing import LAYOUTS, layout_of
 from mavlink_dialect.generated import formation as mavlink
 
 MESSAGES = sorted(mavlink.mavlink_map.values(), key=lambda cls: cls.id)
@@ -38,6 +38,8 @@ HOT = {
 """The messages the formation sends all the time, or whose fields are unusual: tried harder."""
 INT_BITS = {"int8_t": 8, "int16_t": 16, "int32_t": 32, "int64_t": 64}
 UINT_BITS = {"uint8_t": 8, "uint16_t": 16, "uint32_t": 32, "uint64_t": 64}
+
+KNOWN_IDS = st.sampled_from(sorted(mavlink.mavlink_map))
 
 
 # -- strategies -----------------------------------------------------------------
@@ -144,9 +146,12 @@ def assert_same_decoding(data: bytes, fast: MavCodec, ref: MavCodec) -> None:
 
 
 def test_every_dialect_message_has_a_layout() -> None:
-    assert set(LAYOUTS) == set(mavlink.mavlink_map)
+    layouts = {msg_id: layout_of(msg_id) for msg_id in mavlink.mavlink_map}
+    assert all(layout is not None for layout in layouts.values())
+    assert set(LAYOUTS) == set(mavlink.mavlink_map)  # every one built and kept
     assert mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING in LAYOUTS
     assert mavlink.MAVLINK_MSG_ID_FORMATION_STATUS in LAYOUTS
+    assert layout_of(2**24 - 1) is None
 
 
 @pytest.mark.parametrize("cls", MESSAGES, ids=lambda cls: cls.msgname)
@@ -282,7 +287,9 @@ def hand_made_frame(draw: st.DrawFn) -> bytes:
     known = draw(st.booleans())
     frame = bytearray(
         hand_made(
-            draw(st.sampled_from(sorted(LAYOUTS)) if known else st.integers(0, 2**24 - 1)),
+            draw(
+                st.sampled_from(sorted(mavlink.mavlink_map)) if known else st.integers(0, 2**24 - 1)
+            ),
             draw(st.binary(max_size=255)),
             flags=draw(st.sampled_from([0, 0, 0, 2, 0x80])),
             compat=draw(st.integers(0, 255)),

@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v10 import common as mavlink1
 
 from mavlink_dialect.codec import DecodeErrorKind, MavCodec, Signing
-from mavlink_dialect.framing import LAYOUTS
+from mavlink_dialect.framing import layout_of
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.stream import FrameSplitter
 
@@ -71,7 +71,7 @@ def test_a_false_marker_in_garbage_gives_up_one_byte_and_the_frame_inside_it_is_
     # 0xFD, no flags, length 20: it "swallows" the real frame's first bytes; its CRC fails.
     fake = bytes([0xFD, 20, 0, 0, 0, 1, 1]) + (0).to_bytes(3, "little")
     splitter = FrameSplitter()
-    assert 0 in LAYOUTS  # HEARTBEAT: a known message, so its CRC is checked
+    assert layout_of(0) is not None  # HEARTBEAT: a known message, so its CRC is checked
     assert splitter.feed(fake + real + frames(1)[0]) == real + frames(1)[0]
     assert splitter.bad_crc_frames == 1
     assert splitter.discarded_bytes == len(fake)
@@ -122,7 +122,7 @@ def test_a_signed_frame_carries_its_13_byte_signature() -> None:
 
 
 def test_another_dialects_message_is_cut_by_length_and_left_to_the_codec() -> None:
-    assert 150 not in LAYOUTS  # ardupilotmega's SENSOR_OFFSETS
+    assert layout_of(150) is None  # ardupilotmega's SENSOR_OFFSETS
     payload = bytes(range(42))
     foreign = bytes([0xFD, len(payload), 0, 0, 7, 1, 1, 150, 0, 0]) + payload + b"\x12\x34"
     (after,) = frames(1)
