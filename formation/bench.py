@@ -120,7 +120,7 @@ def generated_scenario(n: int, duration_s: float) -> dict[str, Any]:
         vehicles=tuple(vehicles),
         camera={**dict(data.get("camera", {})), "range_max_m": 2.5},
         network={"link_base_port": 20000, "camera_base_port": 21000},
-        lockstep={"startup_timeout_s": 30.0 + 2.0 * n},  # every companion imports scipy
+        lockstep={"startup_timeout_s": 30.0 + 2.0 * n},  # n companions start on 2 cores
     )
     return data
 
