@@ -266,6 +266,8 @@ class CameraBridge:
         sysids = [v.sysid for v in scenario.vehicles]
         self.schedule = EventSchedule(scenario.events, sysids, scenario.dt_s)
         self.frame_index = 0
+        self.first_frame_step: int | None = None
+        """Shared time base: the step of the first frame (once every vehicle reported)."""
         self.next_step: int | None = None
         """Shared time base: the step of the next frame (None until the first reports)."""
         self.next_frame_now_s: float | None = None
@@ -442,6 +444,7 @@ class CameraBridge:
                 return  # the others may be on their way
             start = max(t.first_time_s or 0.0 for t in awaited)
             self.next_step = self._frame_step_from(math.ceil(start / dt - 1e-9))
+            self.first_frame_step = self.next_step
         for _ in range(MAX_CATCH_UP_FRAMES):
             delivery_s = self.next_step * dt
             if any((t.reported_s or 0.0) < delivery_s - 1e-9 for t in awaited):
@@ -553,6 +556,7 @@ class CameraBridge:
             "time_base": self.time_base,
             "frames": self.counters["frames"],
             "frame_index": self.frame_index,
+            "first_frame_step": self.first_frame_step,
             "detections": dict(sorted(self.detections.items())),
             "telemetry_refused": dict(sorted(self.refused.items())),
             "counters": dict(sorted(self.counters.items())),

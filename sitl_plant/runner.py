@@ -139,6 +139,8 @@ class PlantRunner:
         self.counters = {"send_errors": 0, "receive_errors": 0, "datagrams_from_dead_companions": 0}
         self._given_up: set[int] = set()
         """Restarted companions not heard in time: no longer waited for."""
+        self.rejoin_waits_s: list[float] = []
+        """Wall time of each lockstep wait for a restarted companion (its process start)."""
         self._dead_peers: dict[int, tuple[str, int] | None] = {}
         """Where each dead companion sent from: a restarted one sends from elsewhere."""
         self.tcp: TcpLinks | None = None
@@ -285,25 +287,29 @@ class PlantRunner:
         waiting = [i for i in self.core.rejoin_pending() if i not in self._given_up]
         if not waiting:
             return
-        deadline = self.monotonic() + self.config.lockstep.startup_timeout_s
-        next_keepalive = self.monotonic() + KEEPALIVE_S
-        while not self._stopping(signals):
-            waiting = [i for i in self.core.rejoin_pending() if i not in self._given_up]
-            if not waiting:
-                return
-            if self.monotonic() >= deadline:
-                sysids = ", ".join(str(self.config.vehicles[i].sysid) for i in waiting)
-                print(
-                    f"plant: restarted companion of UAV {sysids} not heard within "
-                    f"{self.config.lockstep.startup_timeout_s:g} s; going on without",
-                    file=sys.stderr,
-                )
-                self._given_up.update(waiting)
-                return
-            if self.monotonic() >= next_keepalive:
-                next_keepalive = self.monotonic() + KEEPALIVE_S
-                self.core.keepalive()
-            pump(min(deadline - self.monotonic(), 0.1))
+        started = self.monotonic()
+        deadline = started + self.config.lockstep.startup_timeout_s
+        next_keepalive = started + KEEPALIVE_S
+        try:
+            while not self._stopping(signals):
+                waiting = [i for i in self.core.rejoin_pending() if i not in self._given_up]
+                if not waiting:
+                    return
+                if self.monotonic() >= deadline:
+                    sysids = ", ".join(str(self.config.vehicles[i].sysid) for i in waiting)
+                    print(
+                        f"plant: restarted companion of UAV {sysids} not heard within "
+                        f"{self.config.lockstep.startup_timeout_s:g} s; going on without",
+                        file=sys.stderr,
+                    )
+                    self._given_up.update(waiting)
+                    return
+                if self.monotonic() >= next_keepalive:
+                    next_keepalive = self.monotonic() + KEEPALIVE_S
+                    self.core.keepalive()
+                pump(min(deadline - self.monotonic(), 0.1))
+        finally:
+            self.rejoin_waits_s.append(self.monotonic() - started)
 
     # -- supervision --------------------------------------------------------------
 
@@ -408,6 +414,7 @@ class PlantRunner:
             "sim_time_s": sim,
             "wall_s": wall,
             "peak_resident_kb": int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),
+            "rejoin_waits_s": [round(w, 3) for w in self.rejoin_waits_s],
             "real_time_factor": sim / wall if wall > 0 else None,
             **self.counters,
         }

@@ -104,9 +104,14 @@ def test_the_camera_process_over_tcp_and_udp_flies_case1_as_the_plants_camera(
     # GLOBAL_POSITION_INT of UAVs 3 and 4 also comes on the ground-station link: refused
     # there, taken on TCP.
     assert stats["telemetry_refused"].get("wrong_link", 0) > 0
-    # One frame per step from the first reports on, every neighbour of every UAV seen.
+    # One frame per step from the first reports of every vehicle on (when that is depends
+    # on how soon the camera's stream requests were answered after the plant started:
+    # wall time, so only bounded generously), every neighbour of every UAV seen.
     frames = stats["frames"]
-    assert 0.9 * DURATION_S * 100 < frames <= DURATION_S * 100 + 1, stats
+    first = stats["first_frame_step"]
+    assert first is not None and first < 0.5 * DURATION_S * 100, stats
+    skipped = stats["counters"].get("frames_skipped_no_history", 0)
+    assert frames + skipped == round(DURATION_S * 100) - first + 1, stats
     assert stats["detections"]["detected"] >= 0.99 * 12 * frames, stats
     assert stats["runner"]["camera_datagrams_sent"] >= 0.99 * 4 * frames, stats
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -130,8 +131,10 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
 
 
 def test_a_restart_over_lossy_uplinks_stays_exact(tmp_path: Path) -> None:
-    """While the plant waits for a restarted companion (a new process takes a second or
-    two), the others must not send what no step paces into their lossy uplinks."""
+    """While the plant waits for a restarted companion (a new process takes half a second
+    or more), the others must not send what no step paces into their lossy uplinks: the
+    plant gives them their telemetry again every 0.5 s (the keepalive itself is unit-tested
+    in test_faults_units.py; a start under 0.5 s needs none)."""
     events = [
         {"t_s": 2.0, "uav": 3, "kind": "companion_kill"},
         {"t_s": 2.5, "uav": 3, "kind": "companion_restart"},
@@ -141,8 +144,13 @@ def test_a_restart_over_lossy_uplinks_stays_exact(tmp_path: Path) -> None:
     assert code == 0, output
     assert (out / "truth.csv").read_bytes() == in_memory_truth(out)
     counters = json_of(out / "counters.json")
-    assert counters["plant"]["lockstep_keepalives"] >= 3  # the wait lasted over a second
     assert counters["plant"]["companions_rejoined"] == 1
+    # The wait for the new process (its start: ~0.5 s here, more on a loaded machine)
+    # gave each of the three others its telemetry again every 0.5 s.
+    (wait_s,) = counters["runner"]["rejoin_waits_s"]
+    rounds = math.floor(wait_s / 0.5)
+    keepalives = counters["plant"].get("lockstep_keepalives", 0)
+    assert 3 * max(0, rounds - 1) <= keepalives <= 3 * (rounds + 1), (wait_s, keepalives)
 
 
 def _process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:
