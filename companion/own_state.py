@@ -177,18 +177,27 @@ def _finite(msg: MavMessage, fields: tuple[str, ...]) -> bool:
     return all(math.isfinite(getattr(msg, name)) for name in fields)
 
 
-def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: float) -> Pose:
-    (t0, s0), (t1, s1) = a, b
-    h = t1 - t0
-    u = (time_s - t0) / h
+def hermite_position(
+    t0_s: float, p0: Vec3, v0: Vec3, t1_s: float, p1: Vec3, v1: Vec3, time_s: float
+) -> tuple[Vec3, float]:
+    """The cubic Hermite position at ``time_s`` between two states with velocities (NED),
+    and the fraction ``u`` of the interval (for what is interpolated linearly)."""
+    h = t1_s - t0_s
+    u = (time_s - t0_s) / h
     u2, u3 = u * u, u * u * u
     h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
     pos = tuple(
-        h00 * p0 + h10 * h * v0 + h01 * p1 + h11 * h * v1
-        for p0, v0, p1, v1 in zip(
-            s0.pos_ned_m, s0.vel_ned_m_s, s1.pos_ned_m, s1.vel_ned_m_s, strict=True
-        )
+        h00 * a + h10 * h * va + h01 * b + h11 * h * vb
+        for a, va, b, vb in zip(p0, v0, p1, v1, strict=True)
+    )
+    return (pos[0], pos[1], pos[2]), u
+
+
+def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: float) -> Pose:
+    (t0, s0), (t1, s1) = a, b
+    pos, u = hermite_position(
+        t0, s0.pos_ned_m, s0.vel_ned_m_s, t1, s1.pos_ned_m, s1.vel_ned_m_s, time_s
     )
     chi = s0.body_yaw_rad + u * wrap_pi(s1.body_yaw_rad - s0.body_yaw_rad)
     gamma = s0.body_pitch_rad + u * (s1.body_pitch_rad - s0.body_pitch_rad)
-    return Pose((pos[0], pos[1], pos[2]), chi, gamma)
+    return Pose(pos, chi, gamma)

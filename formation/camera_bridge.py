@@ -104,6 +104,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from companion.own_state import hermite_position
 from formation.scenario import Scenario
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.config_base import HomeConfig
@@ -625,18 +626,11 @@ def _position_at(
     while history[k - 1].time_s > time_s:
         k -= 1
     a, b = history[k - 1], history[k]
-    h = b.time_s - a.time_s
-    u = (time_s - a.time_s) / h
-    u2, u3 = u * u, u * u * u
-    h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
-    pos = tuple(
-        h00 * pa + h10 * h * va + h01 * pb + h11 * h * vb
-        for pa, va, pb, vb in zip(
-            a.pos_ned_m, a.vel_ned_m_s, b.pos_ned_m, b.vel_ned_m_s, strict=True
-        )
+    pos, u = hermite_position(
+        a.time_s, a.pos_ned_m, a.vel_ned_m_s, b.time_s, b.pos_ned_m, b.vel_ned_m_s, time_s
     )
     vel = tuple(va + u * (vb - va) for va, vb in zip(a.vel_ned_m_s, b.vel_ned_m_s, strict=True))
-    return (pos[0], pos[1], pos[2]), (vel[0], vel[1], vel[2])
+    return pos, (vel[0], vel[1], vel[2])
 
 
 def _attitude_at(history: deque[_Attitude], time_s: float) -> tuple[float, float]:
