@@ -27,7 +27,10 @@ events (``events``) blind a camera or cut a channel for an interval, and a
 companion dies or starts again at its step: the core then drops what the
 dead companion sends, stops waiting for it, and announces the process event
 for the runner of ``formation run`` to carry out (``take_process_events``).
-Before the first step nothing is impaired: simulation time has not started.
+Before the first step nothing is impaired: simulation time has not started;
+nor is what a companion sends before its first lockstep answer (its
+introductions, on its own clock: a run repeats only if no wall-clock datagram
+draws from a link's random stream).
 
 Records -- the truth rows, every valid frame sent or received stamped with
 simulation time, and counters -- are accumulated for the runner to write.
@@ -157,6 +160,9 @@ class PlantCore:
         """Vehicles whose companion process is dead: what still comes from it is dropped."""
         self.rejoining: set[int] = set()
         """Vehicles whose new companion process has not been heard yet."""
+        self.uplink_answered = [False] * n
+        """Each companion (process) has sent a lockstep answer: until then its impaired
+        uplink lets what it sends through unimpaired (see ``receive_link``)."""
         self._restarts: dict[int, list[int]] = {}
         """Restarts asked for by the runner (``companion_died``): step -> vehicle indices."""
         self.process_events: list[ProcessEvent] = []
@@ -284,11 +290,21 @@ class PlantCore:
             return self._deliver_link(index, data)
         arrived = self.arrival_codecs[index].decode(data).messages
         vehicle = self.vehicles[index]
-        for msg in arrived:
-            if msg.get_msgId() in LOCKSTEP_ANSWERS and vehicle.addressed(
-                int(msg.target_system), int(msg.target_component)
-            ):
-                self._answer(index, int(msg.time_boot_ms))
+        answers = [
+            msg
+            for msg in arrived
+            if msg.get_msgId() in LOCKSTEP_ANSWERS
+            and vehicle.addressed(int(msg.target_system), int(msg.target_component))
+        ]
+        if not answers and not self.uplink_answered[index]:
+            # Before a companion's first answer it only introduces itself, on its own
+            # clock (a HEARTBEAT a second until telemetry reaches it): paced by no step,
+            # what it sends then must not draw from the link's random stream.
+            self.counters["uplink_unimpaired_before_first_answer"] += 1
+            return self._deliver_link(index, data)
+        self.uplink_answered[index] = True
+        for msg in answers:
+            self._answer(index, int(msg.time_boot_ms))
         if arrived:
             self._opened(index)
         if _from_vehicle_system(arrived, vehicle.sysid):
@@ -601,6 +617,7 @@ class PlantCore:
             elif event.index in self.dead:
                 self.dead.discard(event.index)
                 self.rejoining.add(event.index)
+                self.uplink_answered[event.index] = False  # a new process
             else:
                 continue  # a restart of a companion that is alive: nothing to start
             self.process_events.append(event)

@@ -405,3 +405,24 @@ def test_only_the_vehicles_own_system_counts_as_its_companion_being_heard() -> N
     core.receive_link(0, MavCodec(1, 191).encode(heartbeat()))
     assert core.peer_heard == [True]
     assert core.lockstep_pending() == [0]
+
+
+def test_before_its_first_answer_a_companion_draws_nothing_from_its_lossy_uplink() -> None:
+    """Its introductions come on its own clock, as many as wall time allows: kept out of
+    the link's random stream, so a lockstep run repeats however long the start took."""
+    data = plant_config(n=1).model_dump()
+    data["vehicles"][0]["links"] = {"uplink": {"loss": 0.5}}
+    core = PlantCore(PlantConfig.model_validate(data))
+    companion = MavCodec(1, 191)
+    core.receive_link(0, companion.encode(heartbeat()))
+    core.start()
+    pipe = core.links.pipe("uplink", 0)
+    assert pipe is not None
+    for _ in range(5):  # a companion whose first telemetry has not reached it yet
+        assert core.receive_link(0, companion.encode(heartbeat())) == 1
+    assert core.counters["uplink_unimpaired_before_first_answer"] == 5
+    assert core.links.counters([1])["1"]["uplink"]["sent"] == 0
+    answer = accel_setpoint_message(core.time_boot_ms, 1, 1, (0.0, 0.0, 0.0))
+    core.receive_link(0, companion.encode(answer))
+    core.receive_link(0, companion.encode(heartbeat()))  # from now on through the link
+    assert core.links.counters([1])["1"]["uplink"]["sent"] == 2
