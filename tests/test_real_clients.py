@@ -61,12 +61,9 @@ def test_mavsdk_discovers_every_uav_reads_position_and_attitude_and_arms_one(
     from mavsdk.plugins.telemetry import Telemetry
 
     # Disarm UAV 4 by force first (pymavlink, on the same port before MAVSDK takes it),
-    # so that MAVSDK's arming really arms something -- once its companion has engaged:
-    # it waits for its autopilot's HEARTBEAT (1 Hz) before it asks for anything, and one
-    # that finds its vehicle disarmed arms it.
+    # so that MAVSDK's arming really arms something.
     with connected(f"udpin:127.0.0.1:{live.gcs_port}") as gcs:
-        for _ in range(3):  # two seconds of UAV 4's heartbeats
-            wait_for(gcs, "HEARTBEAT", 60, get_srcSystem=4)
+        wait_for(gcs, "HEARTBEAT", 60)
         gcs.mav.command_long_send(
             4, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
         )
