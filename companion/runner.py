@@ -31,8 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import resource
 import select
 import signal
 import socket
@@ -56,6 +54,7 @@ from companion.link_transport import (
     link_url,
     open_link,
 )
+from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 
 MAX_DATAGRAM = 65535
 STOP_CHECK_PERIOD_S = 1.0
@@ -70,24 +69,6 @@ _ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
 
 ArrivalStamp = Literal["kernel_receive", "recv_return"]
 Ancillary = Sequence[tuple[int, int, bytes]]
-
-
-def process_age_s() -> float | None:
-    """Seconds since this process started (Linux: /proc/self/stat's start time against
-    /proc/uptime, 10 ms resolution); None where the platform does not tell."""
-    try:
-        with open("/proc/self/stat") as stat, open("/proc/uptime") as uptime:
-            fields = stat.read().rsplit(")", 1)[1].split()
-            started_ticks = int(fields[19])  # field 22, starttime, counted from field 3
-            up_s = float(uptime.read().split()[0])
-        return max(0.0, up_s - started_ticks / os.sysconf("SC_CLK_TCK"))
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def peak_resident_kb() -> int:
-    """The process's peak resident memory (``ru_maxrss``: KiB on Linux)."""
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 
 
 class CompanionStartError(Exception):

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import resource
 import select
 import signal
 import socket
@@ -34,6 +33,7 @@ from types import FrameType
 from typing import TextIO
 
 from mavlink_dialect.config_base import Address
+from mavlink_dialect.process_stats import peak_resident_kb
 from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import Channel, PlantCore
@@ -413,7 +413,7 @@ class PlantRunner:
             "mode": "lockstep" if self.lockstep else "realtime",
             "sim_time_s": sim,
             "wall_s": wall,
-            "peak_resident_kb": int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss),
+            "peak_resident_kb": peak_resident_kb(),
             "rejoin_waits_s": [round(w, 3) for w in self.rejoin_waits_s],
             "real_time_factor": sim / wall if wall > 0 else None,
             **self.counters,

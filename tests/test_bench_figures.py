@@ -4,6 +4,8 @@ camera arrival was timed, the companion core's time per step, the loopback costs
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from typing import Any
 
 import pytest
@@ -101,8 +103,28 @@ def test_memory_and_start_up_of_process_runs_are_tabled_and_in_the_json() -> Non
 
 
 def test_a_companion_reports_its_start_up_and_peak_memory() -> None:
-    from companion.runner import peak_resident_kb, process_age_s
+    from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 
     age = process_age_s()
     assert age is not None and 0.0 < age < 24 * 3600.0  # this test process
     assert peak_resident_kb() > 1000
+
+
+PEAK_PROBE = """
+import sys
+from mavlink_dialect.process_stats import peak_resident_kb
+print(peak_resident_kb())
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
+def test_a_process_peak_memory_is_its_own_not_its_parents() -> None:
+    # Linux carries ru_maxrss across execve: a small child of a big parent reported the
+    # parent's peak (every process formation run starts reported formation run's).
+    ballast = bytearray(300 * 1024 * 1024)
+    ballast[::4096] = b"\x01" * len(range(0, len(ballast), 4096))
+    result = subprocess.run(
+        [sys.executable, "-c", PEAK_PROBE], capture_output=True, text=True, check=True
+    )
+    del ballast
+    assert int(result.stdout) < 200 * 1024
