@@ -23,7 +23,9 @@ from typing import Any
 
 import pytest
 
-from mavlink_dialect.modes import MainMode
+from mavlink_dialect.modes import MainMode, main_mode_of
+from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID
+from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY as ACCEL_ONLY
 from tests.support.formation_run import LiveRun, live_formation
 from tests.support.mavlink_client import connected, mavlink, wait_for
 
@@ -61,14 +63,34 @@ def test_mavsdk_discovers_every_uav_reads_position_and_attitude_and_arms_one(
     from mavsdk.plugins.telemetry import Telemetry
 
     # Disarm UAV 4 by force first (pymavlink, on the same port before MAVSDK takes it),
-    # so that MAVSDK's arming really arms something.
+    # so that MAVSDK's arming really arms something -- but only once its companion has
+    # engaged: a companion takes control on its autopilot's HEARTBEAT, and one whose
+    # first HEARTBEAT shows the vehicle disarmed arms it. (The first HEARTBEAT on this
+    # port can be a companion's, forwarded before the plant's first step: a disarm then
+    # was undone by the companion at once, and MAVSDK's arming armed nothing.)
     with connected(f"udpin:127.0.0.1:{live.gcs_port}") as gcs:
-        wait_for(gcs, "HEARTBEAT", 60)
+        autopilot_4 = {"get_srcSystem": 4, "get_srcComponent": AUTOPILOT_COMPONENT_ID}
+        # The companion flies UAV 4: the plant echoes the setpoint it applies, so their
+        # link is open ...
+        wait_for(gcs, "POSITION_TARGET_LOCAL_NED", 60, type_mask=ACCEL_ONLY, **autopilot_4)
+        # ... and the next HEARTBEAT went to the companion at the same step, just before
+        # this copy (both links' heartbeats are 1 Hz on one step schedule): read before
+        # anything the disarm changes, it shows the companion its vehicle armed in
+        # offboard, and the companion is engaged -- the pilot's disarm then stands.
+        heartbeat = wait_for(gcs, "HEARTBEAT", 10, **autopilot_4)
+        assert heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        assert main_mode_of(heartbeat.custom_mode) == MainMode.OFFBOARD
         gcs.mav.command_long_send(
             4, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0
         )
         ack = wait_for(gcs, "COMMAND_ACK", 10, command=mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+        # Still disarmed a heartbeat period after the companion saw it disarmed: a
+        # companion that re-armed it would have done so within its next control step.
+        for _ in range(2):
+            heartbeat = wait_for(gcs, "HEARTBEAT", 10, **autopilot_4)
+            armed = heartbeat.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            assert not armed, "UAV 4 armed again after its force-disarm (by its companion?)"
 
     sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     try:
