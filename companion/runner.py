@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import select
 import signal
 import socket
 import struct
@@ -57,7 +56,6 @@ from companion.link_transport import (
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 
 MAX_DATAGRAM = 65535
-STOP_CHECK_PERIOD_S = 1.0
 
 SO_TIMESTAMPNS: int | None = getattr(
     socket, "SO_TIMESTAMPNS", 35 if sys.platform == "linux" else None
@@ -69,6 +67,41 @@ _ANCILLARY_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
 
 ArrivalStamp = Literal["kernel_receive", "recv_return"]
 Ancillary = Sequence[tuple[int, int, bytes]]
+
+
+def run_companions(
+    runners: list[CompanionRunner],
+    stop_check: Callable[[float], bool] | None = None,
+    control_fd: int | None = None,
+) -> int:
+    """Fly one companion or several in this process (a worker: ``companion.event_loop``)
+    until SIGINT/SIGTERM or ``stop_check``; each writes its stats as it stops.
+
+    ``control_fd``: a pipe of control lines (``kill SYSID``). Raises CompanionStartError
+    if a companion's sockets cannot be opened; those opened are closed again."""
+    from companion.event_loop import serve
+    from mavlink_dialect.control_pipe import PipeLines
+
+    wake_r, wake_w = socket.socketpair()
+    opened: list[CompanionRunner] = []
+    try:
+        for sock in (wake_r, wake_w):
+            sock.setblocking(False)
+        for runner in runners:
+            opened.append(runner)
+            runner.open()
+        flying = list(runners)
+        control = PipeLines(control_fd) if control_fd is not None else None
+        with _stop_on_signals(wake_w) as signals:
+            serve(flying, wake_r, signals, stop_check, control)
+        killed = {id(r) for r in runners} - {id(r) for r in flying}
+        opened = [r for r in opened if id(r) not in killed]  # closed when killed
+        return 0
+    finally:
+        for runner in opened:
+            runner.close()
+        for sock in (wake_r, wake_w):
+            sock.close()
 
 
 class CompanionStartError(Exception):
@@ -196,64 +229,59 @@ class CompanionRunner:
         waits for every companion)."""
 
     def run(self) -> int:
+        """Open the sockets, fly until a signal or ``stop_check`` says stop, write the stats."""
+        return run_companions([self], self.stop_check)
+
+    def open(self) -> None:
+        """Bind the camera socket and open the link (CompanionStartError if either fails)."""
         net = self.config.network
         camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        wake_r, wake_w = socket.socketpair()
+        camera.setblocking(False)
         try:
-            for sock in (camera, wake_r, wake_w):
-                sock.setblocking(False)
-            try:
-                camera.bind((net.camera_listen.host, net.camera_listen.port))
-            except OSError as exc:
-                raise CompanionStartError(
-                    f"cannot bind udp {net.camera_listen.host}:{net.camera_listen.port}: "
-                    f"{exc.strerror}"
-                ) from exc
-            try:
-                self.link = open_link(self.url, time.monotonic())
-            except LinkOpenError as exc:
-                raise CompanionStartError(str(exc)) from exc
-            self.camera = CameraSocket(camera)
-            with _stop_on_signals(wake_w) as signals:
-                self._loop(self.link, self.camera, wake_r, signals)
-            return 0
-        finally:
-            self._write_stats()
-            if self.link is not None:
-                self.link.close()
-            for sock in (camera, wake_r, wake_w):
-                sock.close()
+            camera.bind((net.camera_listen.host, net.camera_listen.port))
+        except OSError as exc:
+            camera.close()
+            raise CompanionStartError(
+                f"cannot bind udp {net.camera_listen.host}:{net.camera_listen.port}: {exc.strerror}"
+            ) from exc
+        self.camera = CameraSocket(camera)
+        try:
+            self.link = open_link(self.url, time.monotonic())
+        except LinkOpenError as exc:
+            raise CompanionStartError(str(exc)) from exc
 
-    def _loop(
-        self,
-        link: LinkTransport,
-        camera: CameraSocket,
-        wake: socket.socket,
-        signals: list[int],
-    ) -> None:
-        core = self.core
-        poller = select.poll()
-        # In lockstep the plant sends a step's camera frame before its telemetry, so
-        # waking for the telemetry alone, and reading the camera socket then, is
-        # enough -- and halves the wake-ups per step.
-        watched = (wake,) if self.config.lockstep else (camera.sock, wake)
-        for sock in watched:
-            poller.register(sock, select.POLLIN)
-        camera_fd, link_fd = camera.sock.fileno(), -1
-        registered: tuple[int, int] | None = None
-        clock = time.monotonic
-        while not signals:
+    def close(self, write_stats: bool = True) -> None:
+        """Write the stats (unless told not to: a companion killed in a worker writes none,
+        as a killed process does not) and close the sockets."""
+        if write_stats:
+            self._write_stats()
+        if self.link is not None:
+            self.link.close()
+        if self.camera is not None:
+            self.camera.sock.close()
+
+    # -- the event loop's calls (companion.event_loop.serve) ---------------------------
+
+    def watched(self) -> list[socket.socket]:
+        """The sockets that wake this companion, besides its link's (``link_registration``).
+
+        In lockstep the plant sends a step's camera frame before its telemetry, so waking
+        for the telemetry alone, and reading the camera socket then, is enough -- and
+        halves the wake-ups per step."""
+        assert self.camera is not None
+        return [] if self.config.lockstep else [self.camera.sock]
+
+    def link_registration(self) -> tuple[int, int] | None:
+        """The link's socket and poll events now (a TCP link's socket comes and goes)."""
+        assert self.link is not None
+        return self.link.poll_registration()
+
+    def service_timers(self, clock: Callable[[], float]) -> float | None:
+        """Run every timer that is due (the link's, then the core's); the next one's time."""
+        link, core = self.link, self.core
+        assert link is not None
+        while True:
             now = clock()
-            if self.stop_check is not None and self.stop_check(now):
-                return
-            wanted = link.poll_registration()  # a TCP link's socket comes and goes
-            if wanted != registered:
-                if registered is not None:
-                    poller.unregister(registered[0])
-                if wanted is not None:
-                    poller.register(*wanted)
-                registered = wanted
-                link_fd = -1 if wanted is None else wanted[0]
             link_due = link.next_timer_s()
             if link_due is not None and link_due <= now:
                 link.handle_timer(now)
@@ -267,29 +295,28 @@ class CompanionRunner:
                 continue
             if link_due is not None:
                 due = link_due if due is None else min(due, link_due)
-            if self.stop_check is not None:
-                due = min(due, now + STOP_CHECK_PERIOD_S) if due is not None else now + 1.0
-            timeout_ms = None if due is None else max(0.0, (due - now) * 1000.0)
-            ready = {fd for fd, _ in poller.poll(timeout_ms)}
-            camera_in_ns = None
-            if camera_fd in ready:
-                camera_in_ns = self._drain_camera(camera)
-                self._send(link, camera_in_ns)
-            while link_fd in ready:
-                data = link.receive(clock())
-                if data is None:
-                    break
-                # Camera first, before every telemetry datagram: in lockstep the plant
-                # sends a step's frame before its telemetry, and the next step's pair
-                # can arrive while this loop is still answering the previous one.
-                camera_in_ns = self._drain_camera(camera) or camera_in_ns
-                started = time.perf_counter_ns()
-                core.receive_link(data, clock())
-                self._core_ns += time.perf_counter_ns() - started
-                self._send(link, camera_in_ns)
-            if len(ready - {camera_fd, link_fd}):
-                with contextlib.suppress(BlockingIOError):
-                    wake.recv(64)
+            return due
+
+    def on_ready(self, ready: set[int], link_fd: int, clock: Callable[[], float]) -> None:
+        """Read what the poll found waiting: camera datagrams, then the link's."""
+        link, camera, core = self.link, self.camera, self.core
+        assert link is not None and camera is not None
+        camera_in_ns = None
+        if camera.sock.fileno() in ready:
+            camera_in_ns = self._drain_camera(camera)
+            self._send(link, camera_in_ns)
+        while link_fd in ready:
+            data = link.receive(clock())
+            if data is None:
+                break
+            # Camera first, before every telemetry datagram: in lockstep the plant
+            # sends a step's frame before its telemetry, and the next step's pair
+            # can arrive while this loop is still answering the previous one.
+            camera_in_ns = self._drain_camera(camera) or camera_in_ns
+            started = time.perf_counter_ns()
+            core.receive_link(data, clock())
+            self._core_ns += time.perf_counter_ns() - started
+            self._send(link, camera_in_ns)
 
     def _drain_camera(self, camera: CameraSocket) -> int | None:
         """Read every waiting camera datagram; the arrival time of the last reference one."""

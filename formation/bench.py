@@ -44,6 +44,7 @@ from companion.core import CompanionCore
 from formation.config_loading import load_mapping, validate
 from formation.inmemory import InMemoryFormation
 from formation.scenario import Scenario, load_scenario_mapping
+from formation.workers import PerProcess, per_process
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
@@ -78,6 +79,19 @@ class BenchResult:
     """Processes: the slowest companion's start, process start to its first datagram."""
     plant_peak_mb: float | None = None
     """Processes: the plant's peak resident memory."""
+    per_process: int = 1
+    """Processes: companions hosted by each companion process (``--companions-per-process``)."""
+    start_s: float | None = None
+    """Processes: the plant's process start to its first step (it waits for every companion)."""
+
+    @property
+    def late_fraction(self) -> float:
+        return self.late_or_missed / self.steps if self.steps else math.nan
+
+    @property
+    def how(self) -> str:
+        """The mode, with the companions per process where a process hosts several."""
+        return self.mode if self.per_process == 1 else f"{self.mode} x{self.per_process}"
 
     @property
     def steps_per_s(self) -> float:
@@ -163,8 +177,18 @@ def _arrival_stamps(run_dir: Path) -> frozenset[str]:
     return frozenset(s for s in stamps if s is not None)
 
 
-def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool) -> BenchResult:
+def bench_processes(
+    label: str,
+    data: dict[str, Any],
+    out: Path,
+    lockstep: bool,
+    companions_per_process: PerProcess = "auto",
+) -> BenchResult:
     from formation.run import run_formation
+
+    companions = sum(1 for v in data["vehicles"] if v.get("companion", True))
+    size = per_process(companions_per_process, companions)
+    suffix = "" if size == 1 else f"-x{size}"
 
     path = out / f"{label}.yaml"
     path.write_text(yaml.safe_dump(_plain(data), sort_keys=False))
@@ -172,9 +196,10 @@ def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool)
     outcome = run_formation(
         path,
         lockstep=lockstep,
-        out=out / f"{label}-{'lockstep' if lockstep else 'realtime'}",
+        out=out / f"{label}-{'lockstep' if lockstep else 'realtime'}{suffix}",
         plots=False,
         terminal=None,
+        companions_per_process=size,
     )
     command_wall_s = time.perf_counter() - started
     counters = json.loads((outcome.run_dir / "counters.json").read_text())
@@ -199,6 +224,8 @@ def bench_processes(label: str, data: dict[str, Any], out: Path, lockstep: bool)
         _mb(_process_worst(outcome.run_dir, "peak_resident_kb")),
         _process_worst(outcome.run_dir, "ready_s"),
         _mb(runner.get("peak_resident_kb")),
+        size,
+        runner.get("first_step_process_age_s"),
     )
 
 
@@ -274,30 +301,30 @@ def format_results(results: list[BenchResult], dt_s: float) -> str:
         return "-" if value is None else f"{value:.0f}"
 
     lines = [
-        f"{'scenario':10} {'UAVs':>4} {'how':12} {'steps':>6} {'flight s':>8} {'steps/s':>8} "
+        f"{'scenario':10} {'UAVs':>4} {'how':16} {'steps':>6} {'flight s':>8} {'steps/s':>8} "
         f"{'x real time':>11} {'command s':>9} {'x rt':>5} {'cam->sp p50/p99/max us':>23} "
-        f"{'core p50/p99 us':>16} {'solve p50/p99 us':>17} {'late':>5}"
+        f"{'core p50/p99 us':>16} {'solve p50/p99 us':>17} {'late':>5} {'late %':>6}"
     ]
     for r in results:
         latency = "/".join(us(r.latency_us[k]) for k in ("p50", "p99", "max"))
         core = "/".join(us(r.core_us[k]) for k in ("p50", "p99"))
         solve = "/".join(us(r.solve_us[k]) for k in ("p50", "p99"))
         lines.append(
-            f"{r.label:10} {r.uavs:>4} {r.mode:12} {r.steps:>6} {r.wall_s:>8.2f} "
+            f"{r.label:10} {r.uavs:>4} {r.how:16} {r.steps:>6} {r.wall_s:>8.2f} "
             f"{r.steps_per_s:>8.0f} {r.steps_per_s * dt_s:>11.1f} {r.command_wall_s:>9.2f} "
             f"{r.command_steps_per_s * dt_s:>5.1f} {latency:>23} {core:>16} {solve:>17} "
-            f"{r.late_or_missed:>5}"
+            f"{r.late_or_missed:>5} {100.0 * r.late_fraction:>6.2f}"
         )
-    by_label: dict[str, dict[str, BenchResult]] = {}
+    one = {r.label: r for r in results if r.mode == "one process"}
     for r in results:
-        by_label.setdefault(r.label, {})[r.mode] = r
-    for label, modes in by_label.items():
-        if "processes" in modes and "one process" in modes:
-            ratio = modes["processes"].steps_per_s / modes["one process"].steps_per_s
-            lines.append(f"{label}: processes fly at {ratio:.2f} of the one-process speed")
+        if r.mode == "processes" and r.label in one:
+            ratio = r.steps_per_s / one[r.label].steps_per_s
+            lines.append(f"{r.label}: {r.how} fly at {ratio:.2f} of the one-process speed")
     lines.append(
         "flight s: the plant's first step to its last; command s: the whole run, start-up "
-        "and shutdown included; x rt: real-time factor of the command"
+        "and shutdown included; x rt: real-time factor of the command; late: lockstep "
+        "steps that timed out, real-time steps run more than a step late; xK: K companions "
+        "per process"
     )
     lines.append(
         "core: the companion core's calls per setpoint, without the sockets; "
@@ -310,19 +337,23 @@ def format_results(results: list[BenchResult], dt_s: float) -> str:
     if measured:
         lines.append("")
         lines.append(
-            f"{'scenario':10} {'UAVs':>4} {'how':12} {'companion MB':>12} "
-            f"{'companion ready s':>17} {'plant MB':>8}"
+            f"{'scenario':10} {'UAVs':>4} {'how':16} {'companion MB':>12} {'MB per UAV':>10} "
+            f"{'companion ready s':>17} {'start s':>7} {'plant MB':>8}"
         )
         for r in measured:
+            assert r.companion_peak_mb is not None
             ready = "-" if r.companion_ready_s is None else f"{r.companion_ready_s:.2f}"
+            start = "-" if r.start_s is None else f"{r.start_s:.2f}"
             plant = "-" if r.plant_peak_mb is None else f"{r.plant_peak_mb:.0f}"
             lines.append(
-                f"{r.label:10} {r.uavs:>4} {r.mode:12} {r.companion_peak_mb:>12.0f} "
-                f"{ready:>17} {plant:>8}"
+                f"{r.label:10} {r.uavs:>4} {r.how:16} {r.companion_peak_mb:>12.0f} "
+                f"{r.companion_peak_mb / r.per_process:>10.1f} {ready:>17} {start:>7} {plant:>8}"
             )
         lines.append(
-            "companion MB: the largest companion's peak resident memory; ready: the slowest "
-            "companion's process start to its first datagram (imports, sockets)"
+            "companion MB: the largest companion process's peak resident memory (VmHWM), "
+            "MB per UAV: that over the companions it hosts; ready: the slowest companion's "
+            "process start to its first datagram (imports, sockets); start: the plant's "
+            "process start to its first step (it waits for every companion)"
         )
     return "\n".join(lines)
 
@@ -338,6 +369,7 @@ def results_json(results: list[BenchResult], dt_s: float) -> str:
             steps_per_s=r.steps_per_s,
             real_time_factor=r.steps_per_s * dt_s,
             command_real_time_factor=r.command_steps_per_s * dt_s,
+            late_fraction=r.late_fraction,
         )
         rows.append(row)
     return json.dumps({"dt_s": dt_s, "runs": rows}, indent=2)
@@ -351,6 +383,7 @@ def run_bench(
     out: Path,
     loopback: bool = False,
     as_json: bool = False,
+    companions_per_process: Sequence[PerProcess] = ("auto",),
 ) -> str:
     out.mkdir(parents=True, exist_ok=True)
     results: list[BenchResult] = []
@@ -364,10 +397,12 @@ def run_bench(
     for n in uavs:
         cases.append((f"grid{n}", generated_scenario(n, duration_s or 10.0)))
     for label, data in cases:
-        results.append(bench_processes(label, data, out, lockstep=True))
+        for k in companions_per_process:
+            results.append(bench_processes(label, data, out, True, k))
         results.append(bench_in_memory(label, data))
         if realtime:
-            results.append(bench_processes(label, data, out, lockstep=False))
+            for k in companions_per_process:
+                results.append(bench_processes(label, data, out, False, k))
     dt_s = float(cases[0][1]["dt_s"]) if cases else 0.01
     if as_json:
         return results_json(results, dt_s)

@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from formation import camera_cli
 from formation.config_loading import ConfigError
 from formation.parent_watch import ParentWatch
+from formation.workers import AUTO_WORKERS_ABOVE_UAVS, PerProcess, parse_per_process
 from mavlink_dialect.config_base import Address, AutopilotKind
 
 EXIT_CONFIG = 2
@@ -95,9 +96,11 @@ def cmd_plant(args: argparse.Namespace) -> int:
 
 def cmd_companion(args: argparse.Namespace) -> int:
     from companion.config import CompanionConfig
-    from companion.runner import CompanionRunner, CompanionStartError
+    from companion.runner import CompanionRunner, CompanionStartError, run_companions
     from formation.config_loading import load_mapping, validate
 
+    if args.uavs is not None:
+        return _companion_worker(args)
     if (args.scenario is None) == (args.config is None):
         raise ConfigError("give either --scenario FILE --uav SYSID or --config FILE")
     if args.config is not None:
@@ -113,7 +116,46 @@ def cmd_companion(args: argparse.Namespace) -> int:
     config = _network_overrides(config, args)
     stats = Path(args.stats) if args.stats else None
     try:
-        return CompanionRunner(config, stats, ParentWatch(args.parent_pid).orphaned).run()
+        runner = CompanionRunner(config, stats)
+        return run_companions([runner], ParentWatch(args.parent_pid).orphaned)
+    except CompanionStartError as exc:
+        print(f"formation companion: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+
+WORKER_EXCLUDES = ("config", "uav", "link", "plant_host", "plant_port", "camera_port")
+"""Flags that name one UAV's settings: not with ``--uavs``."""
+
+
+def _companion_worker(args: argparse.Namespace) -> int:
+    """``--uavs``: several companions of a scenario in this one process."""
+    from companion.runner import CompanionRunner, CompanionStartError, run_companions
+    from formation.scenario import companion_config, load_scenario
+
+    given = [f"--{name.replace('_', '-')}" for name in WORKER_EXCLUDES if getattr(args, name)]
+    if given:
+        raise ConfigError(f"--uavs takes its UAVs' settings from --scenario, not {given[0]}")
+    if args.scenario is None:
+        raise ConfigError("--uavs needs --scenario FILE")
+    if args.stats and "{sysid}" not in args.stats:
+        raise ConfigError("--stats with --uavs needs {sysid} in its path (one file each)")
+    if len(set(args.uavs)) != len(args.uavs):
+        raise ConfigError("--uavs: a UAV is named twice")
+    scenario = load_scenario(Path(args.scenario))
+    lockstep = True if args.lockstep_flag is None else args.lockstep_flag
+    runners = []
+    for sysid in args.uavs:
+        config = companion_config(scenario, sysid, lockstep=lockstep)
+        if args.autopilot is not None:
+            config = config.model_copy(update={"autopilot": args.autopilot})
+        stats = Path(args.stats.replace("{sysid}", str(sysid))) if args.stats else None
+        runners.append(CompanionRunner(config, stats))
+    print(
+        f"formation companion: UAVs {' '.join(map(str, args.uavs))} in one process", file=sys.stderr
+    )
+    control = sys.stdin.fileno() if args.control else None
+    try:
+        return run_companions(runners, ParentWatch(args.parent_pid).orphaned, control)
     except CompanionStartError as exc:
         print(f"formation companion: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -167,6 +209,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides=_overrides(args),
         gcs=parse_udpout(args.gcs) if args.gcs else None,
         plots=not args.no_plots,
+        companions_per_process=args.companions_per_process,
     )
     print(outcome.message, file=sys.stderr if not outcome.completed else sys.stdout)
     if outcome.completed:
@@ -258,9 +301,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
             out=Path(args.out),
             loopback=args.loopback,
             as_json=args.json,
+            companions_per_process=args.companions_per_process,
         )
     )
     return 0
+
+
+def _per_process(text: str) -> PerProcess:
+    try:
+        return parse_per_process(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -293,6 +344,19 @@ def build_parser() -> argparse.ArgumentParser:
     companion.add_argument(
         "--uav", type=int, metavar="SYSID", help="the UAV's system id (with --scenario)"
     )
+    companion.add_argument(
+        "--uavs",
+        type=int,
+        nargs="+",
+        metavar="SYSID",
+        help="several UAVs' companions in this one process (with --scenario; each keeps its "
+        "own sockets, ports and system id): formation run --companions-per-process",
+    )
+    companion.add_argument(
+        "--control",
+        action="store_true",
+        help="with --uavs: read 'kill SYSID' lines on stdin (formation run's scripted kills)",
+    )
     companion.add_argument("--config", metavar="FILE", help="a companion-only settings file")
     clock = companion.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="lockstep_flag", action="store_const", const=True)
@@ -321,7 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     companion.add_argument("--camera-port", type=int, help="override the camera listen port")
     companion.add_argument(
-        "--stats", metavar="FILE", help="write counters and latencies here at exit"
+        "--stats",
+        metavar="FILE",
+        help="write counters and latencies here at exit (with --uavs: a path with {sysid})",
     )
     _add_parent_pid(companion)
     companion.set_defaults(func=cmd_companion, lockstep_flag=None)
@@ -344,6 +410,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--gcs",
         metavar="udpout:HOST:PORT",
         help="ground-station link (real time: udpout:127.0.0.1:14550 by default)",
+    )
+    run.add_argument(
+        "--companions-per-process",
+        type=_per_process,
+        default="auto",
+        metavar="K|auto",
+        help="host K UAVs' companions in each process (each keeps its own sockets, ports "
+        "and system id); auto (default): one process per UAV up to "
+        f"{AUTO_WORKERS_ABOVE_UAVS} UAVs, above that about one process per core",
     )
     _add_overrides(run)
     run.set_defaults(func=cmd_run)
@@ -390,6 +465,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--loopback",
         action="store_true",
         help="also what a loopback datagram between two processes costs",
+    )
+    bench.add_argument(
+        "--companions-per-process",
+        nargs="+",
+        type=_per_process,
+        default=["auto"],
+        metavar="K|auto",
+        help="fly the processes' runs with K companions per process, once for each value "
+        "given (default: auto, as formation run)",
     )
     bench.add_argument("--out", default="runs/bench", metavar="DIR")
     bench.add_argument(

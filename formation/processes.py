@@ -51,6 +51,11 @@ class Child:
         )
 
     @property
+    def process(self) -> Child:
+        """The process itself (a worker's companions name their worker)."""
+        return self
+
+    @property
     def stdout(self) -> IO[str]:
         assert self.popen.stdout is not None
         return self.popen.stdout

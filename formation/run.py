@@ -33,9 +33,11 @@ import yaml
 from formation.config_loading import ConfigError, validate
 from formation.processes import FORMATION, Child, stop_all
 from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping, plant_config
-from formation.supervision import Supervisor
+from formation.supervision import Companion, Supervisor
+from formation.workers import PerProcess, WorkerMember, groups, per_process
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import Address
+from mavlink_dialect.control_pipe import PipeLines
 
 STALL_S = 60.0
 """A plant that reports no progress for this long (after its start-up wait) has hung."""
@@ -139,8 +141,10 @@ def run_formation(
     gcs: Address | None = None,
     terminal: TextIO | None = sys.stdout,
     plots: bool = True,
+    companions_per_process: PerProcess = "auto",
 ) -> RunOutcome:
-    """Fly the scenario; ``terminal`` None runs quietly, ``plots`` False skips the figures."""
+    """Fly the scenario; ``terminal`` None runs quietly, ``plots`` False skips the figures;
+    ``companions_per_process``: see ``formation.workers``."""
     started = time.monotonic()
     if terminal is None:
         terminal = io.StringIO()  # quiet: the summary is a few lines, kept and dropped
@@ -168,7 +172,26 @@ def run_formation(
         name = f"companion-{sysid}"
         return Child(name, args, run_dir, capture_stdout=False, append_log=restarted)
 
-    supervisor = Supervisor(scenario, start_companion, plant)
+    sysids = [v.sysid for v in scenario.vehicles if v.companion]
+    size = per_process(companions_per_process, len(sysids))
+
+    def start_workers() -> dict[int, Companion]:
+        started: dict[int, Companion] = {}
+        for n, group in enumerate(groups(sysids, size), start=1):
+            args = [*FORMATION, "companion", "--scenario", str(resolved), "--uavs"]
+            args += [*map(str, group), *clock, "--control"]
+            args += ["--stats", str(run_dir / "companion-{sysid}.json")]
+            worker = Child(f"companion-worker-{n}", args, run_dir, False, control=True)
+            started.update({sysid: WorkerMember(worker, sysid) for sysid in group})
+        return started
+
+    if size > 1:
+        print(
+            f"  companions: {size} per process, {len(groups(sysids, size))} processes",
+            file=terminal,
+        )
+    first = start_workers() if size > 1 else None
+    supervisor = Supervisor(scenario, start_companion, plant, first)
     progress = Progress(terminal, scenario.duration_s)
     lines = _LineReader(plant.stdout.fileno())
     failure = ""
@@ -198,7 +221,7 @@ def run_formation(
                     _on_event(supervisor, line, terminal)
             supervisor.check()
         finally:
-            stop_all([plant, *supervisor.live.values()])
+            stop_all([plant, *supervisor.running])
             progress.done()
             for child in (plant, *supervisor.children):
                 child.close()
@@ -237,27 +260,15 @@ class _LineReader:
     """Whole lines from a pipe, without blocking past a timeout."""
 
     def __init__(self, fd: int) -> None:
-        self.fd = fd
-        os.set_blocking(fd, False)
-        self._buffer = b""
-        self.closed = False
+        self.pipe = PipeLines(fd)
 
     def read(self, timeout_s: float) -> list[str]:
-        if not self.closed:
-            ready, _, _ = select.select([self.fd], [], [], timeout_s)
-            while ready:
-                try:
-                    chunk = os.read(self.fd, 65536)
-                except BlockingIOError:
-                    break
-                if not chunk:
-                    self.closed = True
-                    break
-                self._buffer += chunk
-        elif timeout_s > 0:
-            time.sleep(timeout_s)
-        *lines, self._buffer = self._buffer.split(b"\n")
-        return [line.decode(errors="replace") for line in lines]
+        if self.pipe.closed:
+            if timeout_s > 0:
+                time.sleep(timeout_s)
+            return []
+        select.select([self.pipe.fd], [], [], timeout_s)
+        return self.pipe.read()
 
 
 def _results(

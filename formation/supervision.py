@@ -17,9 +17,26 @@ from __future__ import annotations
 import signal
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 from formation.processes import Child
 from formation.scenario import Scenario
+
+
+class Companion(Protocol):
+    """A companion as the supervisor sees it: its own process (``Child``) or one of a
+    worker's (``formation.workers.WorkerMember``)."""
+
+    name: str
+
+    @property
+    def process(self) -> Child: ...
+
+    def poll(self) -> int | None: ...
+
+    def kill(self) -> None: ...
+
+    def log_tail(self, lines: int = 5) -> str: ...
 
 
 @dataclass
@@ -51,17 +68,21 @@ class Supervisor:
     def __init__(
         self,
         scenario: Scenario,
-        start: Callable[[int, bool], Child],
+        start: Callable[[int, bool], Companion],
         plant: Child,
+        first: dict[int, Companion] | None = None,
     ) -> None:
-        """``start(sysid, restarted)`` starts the companion process of UAV ``sysid``."""
+        """``start(sysid, restarted)`` starts the companion process of UAV ``sysid``;
+        ``first``: the companions already started (workers), else each is started so."""
         self.supervision = scenario.supervision
         self._start = start
         self.plant = plant
-        self.live: dict[int, Child] = {
-            v.sysid: start(v.sysid, False) for v in scenario.vehicles if v.companion
-        }
-        self.gone: list[Child] = []
+        self.live: dict[int, Companion] = (
+            first
+            if first is not None
+            else {v.sysid: start(v.sysid, False) for v in scenario.vehicles if v.companion}
+        )
+        self.gone: list[Companion] = []
         self._killed: set[int] = set()
         """``id`` of the processes killed by a scripted event: their death is expected."""
         self.deaths: list[Death] = []
@@ -70,7 +91,13 @@ class Supervisor:
 
     @property
     def children(self) -> list[Child]:
-        return [*self.live.values(), *self.gone]
+        """Every companion process started, once each (a worker hosts several)."""
+        return _unique([c.process for c in (*self.live.values(), *self.gone)])
+
+    @property
+    def running(self) -> list[Child]:
+        """The processes of the companions still flying, once each."""
+        return _unique([c.process for c in self.live.values()])
 
     def on_event(self, kind: str, sysid: int, t_s: float) -> None:
         """A process event the plant announced at simulation time ``t_s``."""
@@ -128,7 +155,11 @@ class Supervisor:
         return [d.describe() for d in self.deaths if d.restarted_t_s is not None]
 
 
-def _last_line(child: Child) -> str:
+def _unique(processes: list[Child]) -> list[Child]:
+    return list({id(p): p for p in processes}.values())
+
+
+def _last_line(child: Companion) -> str:
     try:
         lines = child.log_tail(1).splitlines()
     except (OSError, AttributeError):

@@ -20,7 +20,6 @@ before the plant steps on.
 from __future__ import annotations
 
 import contextlib
-import os
 import select
 import signal
 import socket
@@ -33,7 +32,8 @@ from types import FrameType
 from typing import TextIO
 
 from mavlink_dialect.config_base import Address
-from mavlink_dialect.process_stats import peak_resident_kb
+from mavlink_dialect.control_pipe import PipeLines
+from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig
 from sitl_plant.core import Channel, PlantCore
@@ -129,7 +129,7 @@ class PlantRunner:
         """Asked about once per step with the wall time: True stops the run (e.g. orphaned)."""
         self.control_fd = control_fd
         """Where supervision lines come from (``formation run``'s pipe), if supervised."""
-        self._control_buffer = b""
+        self.control: PipeLines | None = None
         self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6))
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
         self.camera_to: list[tuple[str, int]] = []
@@ -197,7 +197,7 @@ class PlantRunner:
         assert tcp is not None
         tcp.attach(poller)
         if self.control_fd is not None:
-            os.set_blocking(self.control_fd, False)
+            self.control = PipeLines(self.control_fd)
             poller.register(self.control_fd, select.POLLIN)
         core = self.core
 
@@ -226,6 +226,7 @@ class PlantRunner:
         self._send_all(sockets)
         self._announce_events()
         self.wall_start_s = self.monotonic()
+        self.first_step_process_age_s = process_age_s()
         last_progress = self.wall_start_s
         total = self.config.steps
         gate = LockstepGate(self.config.lockstep.step_timeout_s)
@@ -315,20 +316,10 @@ class PlantRunner:
 
     def _read_control(self) -> bool:
         """Supervision lines on the control pipe; False at its end."""
-        assert self.control_fd is not None
-        try:
-            chunk = os.read(self.control_fd, 4096)
-        except BlockingIOError:
-            return True
-        except OSError:
-            return False
-        if not chunk:
-            return False
-        self._control_buffer += chunk
-        *lines, self._control_buffer = self._control_buffer.split(b"\n")
-        for line in lines:
-            self._control(line.decode("ascii", errors="replace").split())
-        return True
+        assert self.control is not None
+        for line in self.control.read():
+            self._control(line.split())
+        return not self.control.closed
 
     def _control(self, words: list[str]) -> None:
         by_sysid = {v.sysid: i for i, v in enumerate(self.config.vehicles)}
@@ -414,6 +405,7 @@ class PlantRunner:
             "sim_time_s": sim,
             "wall_s": wall,
             "peak_resident_kb": peak_resident_kb(),
+            "first_step_process_age_s": getattr(self, "first_step_process_age_s", None),
             "rejoin_waits_s": [round(w, 3) for w in self.rejoin_waits_s],
             "real_time_factor": sim / wall if wall > 0 else None,
             **self.counters,

@@ -87,13 +87,21 @@ def test_a_loopback_exchange_gives_a_round_trip_longer_than_its_send() -> None:
 
 def test_memory_and_start_up_of_process_runs_are_tabled_and_in_the_json() -> None:
     runs = [
-        result("processes", companion_peak_mb=47.6, companion_ready_s=0.42, plant_peak_mb=80.2),
+        result(
+            "processes",
+            companion_peak_mb=47.6,
+            companion_ready_s=0.42,
+            plant_peak_mb=80.2,
+            per_process=4,
+            start_s=1.5,
+        ),
         result("one process"),
     ]
     text = bench.format_results(runs, 0.01)
     table = text.split("\n\n")[-1].splitlines()
     assert "companion MB" in table[0]
-    assert table[1].split()[-3:] == ["48", "0.42", "80"]
+    # how, companion MB, MB per UAV (4 companions in the process), ready, start, plant MB
+    assert table[1].split()[-7:] == ["processes", "x4", "48", "11.9", "0.42", "1.50", "80"]
     assert len(table) == 3  # the one-process run has no process figures
     data = json.loads(bench.results_json(runs, 0.01))
     first, second = data["runs"]
@@ -128,3 +136,10 @@ def test_a_process_peak_memory_is_its_own_not_its_parents() -> None:
     )
     del ballast
     assert int(result.stdout) < 200 * 1024
+
+
+def test_late_steps_are_tabled_as_a_fraction_of_the_steps() -> None:
+    runs = [result("real time", late_or_missed=5)]  # 5 of 1000 steps ran late
+    row = bench.format_results(runs, 0.01).splitlines()[1].split()
+    assert row[-2:] == ["5", "0.50"]
+    assert json.loads(bench.results_json(runs, 0.01))["runs"][0]["late_fraction"] == 0.005

@@ -153,7 +153,7 @@ def test_a_restart_over_lossy_uplinks_stays_exact(tmp_path: Path) -> None:
     assert 3 * max(0, rounds - 1) <= keepalives <= 3 * (rounds + 1), (wait_s, keepalives)
 
 
-def _process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:
+def process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:
     """The ``formation ROLE --scenario SCENARIO ...`` process whose arguments end so."""
     for entry in os.listdir("/proc"):
         if not entry.isdigit():
@@ -170,7 +170,7 @@ def _process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:
 
 
 def _companion_pid(scenario: Path, sysid: int) -> int | None:
-    pid = _process_pid(b"companion", scenario, b"--uav", str(sysid).encode())
+    pid = process_pid(b"companion", scenario, b"--uav", str(sysid).encode())
     if pid is None:
         return None
     args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
@@ -226,7 +226,7 @@ def test_a_plant_crash_still_ends_the_run_with_its_records(tmp_path: Path) -> No
     with started(args, tmp_path, "crash") as p:
         tlog = out / "telemetry.tlog"
         wait_until(lambda: tlog.exists() and tlog.stat().st_size > 100_000, 60, "flying")
-        plant = wait_until(lambda: _process_pid(b"plant", out / "scenario.yaml"), 10, "plant")
+        plant = wait_until(lambda: process_pid(b"plant", out / "scenario.yaml"), 10, "plant")
         os.kill(plant, signal.SIGKILL)
         code = p.wait(60)
         output = p.output()
