@@ -41,7 +41,7 @@ import numpy as np
 import yaml
 
 from companion.core import CompanionCore
-from formation.config_loading import load_mapping, validate
+from formation.config_loading import ConfigError, load_mapping, validate
 from formation.inmemory import InMemoryFormation
 from formation.scenario import Scenario, load_scenario_mapping
 from formation.workers import PerProcess, per_process
@@ -102,6 +102,11 @@ class BenchResult:
         return self.steps / self.command_wall_s if self.command_wall_s > 0 else math.nan
 
 
+MAX_GENERATED_UAVS = 250
+"""A MAVLink system id is one byte and the scenario keeps 251-255 for ground stations and
+tools (``SystemId``): one formation holds at most 250 UAVs (so no grid of 256)."""
+
+
 def generated_scenario(n: int, duration_s: float) -> dict[str, Any]:
     """N UAVs in a grid 2 m apart behind case 1's leader, each following its neighbour.
 
@@ -110,6 +115,11 @@ def generated_scenario(n: int, duration_s: float) -> dict[str, Any]:
     it (2 m north of it). They start in their slots. Cameras see 2.5 m all
     around, so each UAV detects its two to four grid neighbours.
     """
+    if not 1 <= n <= MAX_GENERATED_UAVS:
+        raise ConfigError(
+            f"--uavs {n}: a generated formation has 1..{MAX_GENERATED_UAVS} UAVs (a MAVLink "
+            "system id is one byte; 251-255 are left to ground stations and tools)"
+        )
     data = copy.deepcopy(load_mapping(CONFIGS / "case1.yaml"))
     columns = math.ceil(math.sqrt(n))
     origin = (2.0, -2.0, 0.0)

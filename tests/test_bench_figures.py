@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -120,6 +121,7 @@ def test_a_companion_reports_its_start_up_and_peak_memory() -> None:
 
 PEAK_PROBE = """
 import sys
+from pathlib import Path
 from mavlink_dialect.process_stats import peak_resident_kb
 print(peak_resident_kb())
 """
@@ -143,3 +145,16 @@ def test_late_steps_are_tabled_as_a_fraction_of_the_steps() -> None:
     row = bench.format_results(runs, 0.01).splitlines()[1].split()
     assert row[-2:] == ["5", "0.50"]
     assert json.loads(bench.results_json(runs, 0.01))["runs"][0]["late_fraction"] == 0.005
+
+
+def test_a_formation_larger_than_mavlink_system_ids_allow_is_refused_before_flying(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from formation.cli import main
+
+    code = main(["bench", "--scenarios", "--uavs", "8", "256", "--out", str(tmp_path)])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert "--uavs 256: a generated formation has 1..250 UAVs" in err and "\n" not in err
+    assert not list(tmp_path.iterdir())  # nothing flown
+    assert bench.generated_scenario(250, 1.0)["vehicles"][-1]["sysid"] == 250
