@@ -61,7 +61,8 @@ from companion.estimator import (
 from companion.outputs import OutputProfile, OutputStep, make_profile
 from companion.own_state import OwnStateTracker
 from companion.trajectory import DesiredPath, Harmonic, Series
-from mavlink_dialect.codec import MavCodec, MavMessage
+from mavlink_dialect.codec import FrameFilter, MavCodec, MavMessage
+from mavlink_dialect.framing import HEADER_LEN, payload_offset
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
 from mavlink_dialect.setpoint import velocity_frame_to_ned
@@ -136,6 +137,11 @@ class CompanionCore:
         self.link = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
         self.camera = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
         self.path = desired_path(config)
+        self._camera_skip: FrameFilter | None = other_neighbour_filter(
+            self.sysid, config.reference_sysid, leader=self.path is not None
+        )
+        """Camera frames ``receive_camera`` would only count as other neighbours, left
+        undecoded (None: decode every frame, as a test's reference does)."""
         estimator = config.estimator
         self._estimator_model = ConstantVelocityModel(estimator.accel_sigma_m_s2)
         self._estimator_params = EstimatorParams(
@@ -299,9 +305,11 @@ class CompanionCore:
     def receive_camera(self, data: bytes, now_s: float) -> bool:
         """Camera packets; True when a detection of the reference was used (in lockstep:
         queued for the coming step)."""
-        decoded = self.camera.decode(data)
+        decoded, skipped = self.camera.decode_skipping(data, self._camera_skip)
         if decoded.errors:
             self.counters["camera_datagrams_with_errors"] += 1
+        if skipped:
+            self.counters["camera_other_neighbours"] += skipped
         used = False
         for msg in decoded.messages:
             if msg.get_type() != "CAMERA_RELATIVE_BEARING" or msg.observer_sysid != self.sysid:
@@ -537,6 +545,30 @@ class CompanionCore:
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),
         }
+
+
+_OBSERVER_OFFSET = payload_offset(mavlink.MAVLink_camera_relative_bearing_message, "observer_sysid")
+_DETECTED_OFFSET = payload_offset(mavlink.MAVLink_camera_relative_bearing_message, "detected_sysid")
+
+
+def other_neighbour_filter(sysid: int, reference_sysid: int | None, leader: bool) -> FrameFilter:
+    """Which camera frames hold a detection by this UAV's camera of a UAV that is not its
+    reference (every one, for a leader), read from the payload's bytes: what
+    ``receive_camera`` counts as ``camera_other_neighbours`` and drops."""
+    crb = mavlink.MAVLINK_MSG_ID_CAMERA_RELATIVE_BEARING
+    observer_at = HEADER_LEN + _OBSERVER_OFFSET
+    detected_at = HEADER_LEN + _DETECTED_OFFSET
+
+    def other_neighbour(data: bytes, start: int, _end: int, msg_id: int) -> bool:
+        if msg_id != crb:
+            return False
+        length = data[start + 1]  # the payload's trailing zeros are not sent
+        if (data[start + observer_at] if length > _OBSERVER_OFFSET else 0) != sysid:
+            return False
+        detected = data[start + detected_at] if length > _DETECTED_OFFSET else 0
+        return leader or detected != reference_sysid
+
+    return other_neighbour
 
 
 def _own(own: OwnState) -> tuple[tuple[float, float, float], float, float, float]:

@@ -26,6 +26,7 @@ from __future__ import annotations
 import enum
 import re
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -38,10 +39,10 @@ from mavlink_dialect.framing import (
     MAVLINK1_MARKER,
     MAVLINK2_MARKER,
     SIGNATURE_LEN,
+    MessageLayout,
     carried_checksum,
     layout_of,
     layout_of_class,
-    message_id,
 )
 from mavlink_dialect.generated import formation as mavlink
 
@@ -81,6 +82,12 @@ class DecodeError:
     detail: str
 
 
+FrameFilter = Callable[[bytes, int, int, int], bool]
+"""(datagram, frame start, frame end, message id) -> whether to skip the frame."""
+_SKIPPED = object()
+"""A valid frame a ``FrameFilter`` skipped (never returned)."""
+
+
 class Decoded(NamedTuple):
     """What one datagram held."""
 
@@ -107,6 +114,18 @@ class Signing:
             raise ValueError("a MAVLink 2 signing key has 32 bytes")
         if not 0 <= self.link_id <= 255:
             raise ValueError("signing link_id is a byte")
+
+
+def _frame_error(
+    data: bytes, start: int, end: int, msg_id: int, layout: MessageLayout | None
+) -> DecodeError:
+    """Why the unsigned frame ``data[start:end]`` gave no message: its id is not the
+    dialect's, or (with a layout) its CRC is wrong; pymavlink's words."""
+    if layout is None:
+        return DecodeError(DecodeErrorKind.UNKNOWN_MESSAGE, f"UNKNOWN_{msg_id}")
+    carried, expected = carried_checksum(data, end), layout.checksum(data, start, end)
+    reason = f"invalid MAVLink CRC in msgID {msg_id} 0x{carried:04x} should be 0x{expected:04x}"
+    return DecodeError(DecodeErrorKind.BAD_CRC, reason)
 
 
 def _classify(reason: str) -> DecodeErrorKind:
@@ -201,7 +220,7 @@ class MavCodec:
             return self._encode_with_pymavlink(layout.cls(*values))
         mav = self._mav
         seq = mav.seq
-        frame = layout.frame(layout.payload_from(*values), seq, mav.srcSystem, mav.srcComponent)[0]
+        frame = layout.frame_fields(seq, mav.srcSystem, mav.srcComponent, *values)
         mav.seq = (seq + 1) & 0xFF
         return frame
 
@@ -214,11 +233,24 @@ class MavCodec:
 
     def decode(self, datagram: bytes) -> Decoded:
         """Parse one whole datagram into messages and errors."""
+        return self.decode_skipping(datagram, None)[0]
+
+    def decode_skipping(self, datagram: bytes, skip: FrameFilter | None) -> tuple[Decoded, int]:
+        """``decode``, but a valid frame ``skip`` says yes to (it is given the datagram,
+        the frame's start and end and its message id) is not made into a message: only
+        counted, as a message received and in the sequence, and the returned count says
+        how many. The caller that would have looked at those messages and dropped them
+        saves their decoding (a companion: the camera's detections of other neighbours).
+        ``skip`` sees every unsigned MAVLink 2 frame of a known message id before its
+        CRC is checked; it must only read the bytes. Signed links skip nothing."""
         if self._signed_link or mavlink.MAVLINK_IGNORE_CRC:
-            return self._decode_with_pymavlink(datagram)
+            return self._decode_with_pymavlink(datagram), 0
         data = datagram if type(datagram) is bytes else bytes(datagram)
         messages: list[MavMessage] = []
         errors: list[DecodeError] = []
+        skipped = 0
+        layouts = LAYOUTS
+        last_seq = self._last_seq
         size = len(data)
         start = 0
         while start < size:
@@ -244,7 +276,33 @@ class MavCodec:
                 elif flags:
                     self._decode_frame_with_pymavlink(data[start:end], messages, errors)
                 else:
-                    self._decode_frame(data, start, end, messages, errors)
+                    # One unsigned MAVLink 2 frame, filed as ``MAVLink.decode`` and ``_sort``
+                    # would (inline: the codec's hottest path).
+                    msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+                    layout = layouts.get(msg_id) or layout_of(msg_id)
+                    if layout is None:
+                        msg = None
+                    elif skip is not None and skip(data, start, end, msg_id):
+                        if layout.checksum(data, start, end) != carried_checksum(data, end):
+                            msg = None
+                        else:
+                            skipped += 1
+                            msg = _SKIPPED
+                    else:
+                        msg = layout.read(data, start, end)
+                    if msg is None:
+                        errors.append(_frame_error(data, start, end, msg_id, layout))
+                    else:
+                        if msg is not _SKIPPED:
+                            messages.append(msg)
+                        source = (data[start + 5], data[start + 6])
+                        seq = data[start + 4]
+                        last = last_seq.get(source)
+                        if last is not None:
+                            gap = (seq - last) & 0xFF
+                            if gap:  # gap 0 is a duplicate, not a loss
+                                self.frames_lost += gap - 1
+                        last_seq[source] = seq
                 start = end
             elif marker == MAVLINK1_MARKER:
                 if size - start < 3:
@@ -261,36 +319,10 @@ class MavCodec:
         if start < size:
             # Reported first, where the pymavlink path puts it.
             errors.insert(0, DecodeError(DecodeErrorKind.TRUNCATED, f"{size - start} bytes left"))
-        self.messages_received += len(messages)
+        self.messages_received += len(messages) + skipped
         for error in errors:
             self.error_counts[error.kind] += 1
-        return Decoded(messages, errors)
-
-    def _decode_frame(
-        self,
-        data: bytes,
-        start: int,
-        end: int,
-        messages: list[MavMessage],
-        errors: list[DecodeError],
-    ) -> None:
-        """One unsigned MAVLink 2 frame, filed as ``MAVLink.decode`` and ``_sort`` would."""
-        msg_id = message_id(data, start)
-        layout = LAYOUTS.get(msg_id) or layout_of(msg_id)
-        if layout is None:
-            errors.append(DecodeError(DecodeErrorKind.UNKNOWN_MESSAGE, f"UNKNOWN_{msg_id}"))
-            return
-        msg = layout.read(data, start, end)
-        if msg is None:
-            carried, expected = carried_checksum(data, end), layout.checksum(data, start, end)
-            reason = (
-                f"invalid MAVLink CRC in msgID {msg_id} 0x{carried:04x} should be 0x{expected:04x}"
-            )
-            errors.append(DecodeError(DecodeErrorKind.BAD_CRC, reason))
-            return
-        messages.append(msg)
-        header = msg._header
-        self._track_sequence(header.srcSystem, header.srcComponent, header.seq)
+        return Decoded(messages, errors), skipped
 
     def _decode_frame_with_pymavlink(
         self, frame: bytes, messages: list[MavMessage], errors: list[DecodeError]

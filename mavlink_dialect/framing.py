@@ -9,12 +9,16 @@ same work is one ``struct`` call per payload and per header and one
 from the metadata mavgen wrote into it (``unpacker``, ``orders``,
 ``lengths``, ``array_lengths``, ``crc_extra``, ...), each when first used.
 
-The per-field work is compiled, at import, into three straight-line
-functions per message, written as mavgen writes ``pack`` and ``__init__``:
-it keeps the generated code's exact semantics (``o.field[i]`` for array
-elements, ``_<name>_raw`` for ``char`` fields) and, measured, saves up to
-~1 us per message over a table-driven version (``itemgetter``/``attrgetter``
-and ``__init__``). Compiling all 212 messages costs ~50-80 ms, so each is compiled on first use.
+The per-field work is compiled into four straight-line functions per
+message, written as mavgen writes ``pack`` and ``__init__``: payload from a
+message object, payload from field values, the whole frame from field values,
+and the message object from a frame (CRC check, header and fields in one
+function: each layer of calls cost ~0.1 us a frame, on ~57 frames a step of
+case 1). It keeps the generated code's exact semantics (``o.field[i]`` for
+array elements, ``_<name>_raw`` for ``char`` fields) and, measured, saves up
+to ~1 us per message over a table-driven version (``itemgetter``/``attrgetter``
+and ``__init__``). Compiling all 212 messages costs ~50-80 ms, so each is
+compiled on first use.
 
 The results are byte for byte what ``message.pack(mav)`` gives and objects
 equal to what ``MAVLink.decode`` returns: instances of the generated class
@@ -26,6 +30,7 @@ choice between this and pymavlink's own code are the codec's (``codec.py``).
 
 from __future__ import annotations
 
+import re
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,11 +48,10 @@ CHECKSUM_LEN = 2
 SIGNATURE_LEN = 13
 IFLAG_SIGNED = 0x01
 
-_HEADER_START = struct.Struct("<BBBBBBB")
-"""Marker to component id; the 3-byte message id follows, precomputed per layout."""
-_HEADER = struct.Struct("<BBBBBBBHB")
-
-_Builder = Callable[[tuple[Any, ...], Any, bytearray, int], Any]
+_HEADER_AFTER_MARKER = struct.Struct("<BBBBBB")
+"""Length to component id; the 3-byte message id follows, precomputed per layout."""
+_MARKER_BYTE = bytes((MAVLINK2_MARKER,))
+_CRC = struct.Struct("<H")
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,8 +74,13 @@ class MessageLayout:
     """Message object -> untrimmed payload, reading it as the generated ``pack`` does."""
     payload_from: Callable[..., bytes]
     """Field values in declared order -> the same payload; extension fields optional."""
-    build: _Builder
-    """(unpacked payload, header, frame, CRC) -> the object ``MAVLink.decode`` makes."""
+    frame_fields: Callable[..., bytes]
+    """(seq, system id, component id, field values in declared order) -> the frame:
+    ``frame(payload_from(*values), seq, system_id, component_id)[0]`` in one call."""
+    read: Callable[[bytes, int, int], Any]
+    """(data, start, end) -> the message object of the unsigned frame ``data[start:end]``;
+    None if its CRC is bad. As ``MAVLink.decode``: a payload shorter than the struct is
+    padded with zeros (MAVLink 2 trims them), a longer one is cut."""
 
     def frame(
         self, payload: bytes, seq: int, system_id: int, component_id: int
@@ -83,39 +92,18 @@ class MessageLayout:
         after the marker, the payload and ``crc_extra``.
         """
         body = payload.rstrip(b"\x00") or payload[:1]
-        frame = (
-            _HEADER_START.pack(MAVLINK2_MARKER, len(body), 0, 0, seq, system_id, component_id)
+        after_marker = (
+            _HEADER_AFTER_MARKER.pack(len(body), 0, 0, seq, system_id, component_id)
             + self.id_bytes
             + body
         )
-        crc: int = mcrf4xx(self.crc_extra, mcrf4xx(frame[1:]))
-        return frame + crc.to_bytes(2, "little"), body, crc
+        crc: int = mcrf4xx(self.crc_extra, mcrf4xx(after_marker))
+        return _MARKER_BYTE + after_marker + _CRC.pack(crc), body, crc
 
     def checksum(self, data: bytes, start: int, end: int) -> int:
         """The CRC the unsigned frame ``data[start:end]`` should carry."""
         crc: int = mcrf4xx(self.crc_extra, mcrf4xx(data[start + 1 : end - CHECKSUM_LEN]))
         return crc
-
-    def read(self, data: bytes, start: int, end: int) -> Any | None:
-        """The message object of the unsigned frame ``data[start:end]``; None if its CRC is bad.
-
-        As ``MAVLink.decode``: a payload shorter than the struct is padded
-        with zeros (MAVLink 2 trims them), a longer one is cut.
-        """
-        crc = carried_checksum(data, end)
-        if crc != mcrf4xx(self.crc_extra, mcrf4xx(data[start + 1 : end - CHECKSUM_LEN])):
-            return None
-        _, length, _, compat, seq, system_id, component_id, _, _ = _HEADER.unpack_from(data, start)
-        size = self.payload.size
-        if length >= size:
-            unpacked = self.payload.unpack_from(data, start + HEADER_LEN)
-        else:
-            offset = start + HEADER_LEN
-            unpacked = self.payload.unpack(data[offset : offset + length] + bytes(size - length))
-        header = mavlink.MAVLink_header(
-            self.msg_id, 0, compat, length, seq, system_id, component_id
-        )
-        return self.build(unpacked, header, bytearray(data[start:end]), crc)
 
 
 def carried_checksum(data: bytes, end: int) -> int:
@@ -128,8 +116,33 @@ def message_id(data: bytes, start: int) -> int:
     return data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
 
 
+def payload_offset(cls: type[Any], field: str) -> int:
+    """Where a field of a generated message class starts in its payload (wire order).
+
+    A MAVLink 2 payload loses its trailing zero bytes: a field at or past the
+    received length is zero."""
+    offset = 0
+    items = iter(_struct_items(cls.unpacker.format))
+    for name, count in zip(cls.ordered_fieldnames, cls.lengths, strict=True):
+        if name == field:
+            return offset
+        offset += sum(next(items) for _ in range(count))
+    raise KeyError(f"{cls.msgname} has no field {field}")
+
+
+def _struct_items(fmt: str) -> list[int]:
+    """The size of each item a ``struct`` format unpacks to (``10s`` is one)."""
+    sizes = []
+    for count, code in re.findall(r"(\d*)([a-zA-Z?])", fmt):
+        if code in "sp":
+            sizes.append(int(count or 1))
+        else:
+            sizes += [struct.calcsize("<" + code)] * int(count or 1)
+    return sizes
+
+
 def _source(cls: type[Any]) -> str:
-    """The three per-message functions, written as mavgen writes ``pack`` and ``__init__``."""
+    """The per-message functions, written as mavgen writes ``pack`` and ``__init__``."""
     declared: list[str] = list(cls.fieldnames)
     wire: list[str] = list(cls.ordered_fieldnames)
     types = dict(zip(declared, cls.fieldtypes, strict=True))
@@ -163,12 +176,37 @@ def _source(cls: type[Any]) -> str:
             return f'u[{first}].rstrip(b"\\x00")'
         return f"u[{first}]" if count == 1 else f"list(u[{first}:{first + count}])"
 
+    # Locals of the generated functions start with "_" (no MAVLink field does).
     lines = [
         "def payload_of(o):",
         f"    return _pack({pack_args('o')})",
-        f"def {cls.msgname}({', '.join(declared)}):",
+        f"def payload_from({', '.join(declared)}):",
         f"    return _pack({pack_args('')})",
-        "def build(u, header, msgbuf, crc):",
+        # Named after the message: a wrong number of values raises a TypeError naming it.
+        f"def {cls.msgname}(_seq, _system_id, _component_id, {', '.join(declared)}):",
+        f"    _payload = _pack({pack_args('')})",
+        "    _body = _payload.rstrip(b'\\x00') or _payload[:1]",
+        "    _after = _head(_len(_body), 0, 0, _seq, _system_id, _component_id) + _id + _body",
+        "    return _marker + _after + _crc_pack(_crc(_crc_extra, _crc(_after)))",
+        "def read(data, start, end):",
+        "    crc = data[end - 2] | data[end - 1] << 8",
+        "    if crc != _crc(_crc_extra, _crc(data[start + 1 : end - 2])):",
+        "        return None",
+        "    length = data[start + 1]",
+        "    if length >= _size:",
+        "        u = _unpack_from(data, start + 10)",
+        "    else:",
+        "        u = _unpack(data[start + 10 : start + 10 + length] + bytes(_size - length))",
+        # MAVLink_header.__init__'s attributes, in its order.
+        "    header = _new(_Header)",
+        "    header.mlen = length",
+        "    header.seq = data[start + 4]",
+        "    header.srcSystem = data[start + 5]",
+        "    header.srcComponent = data[start + 6]",
+        "    header.msgId = _msg_id",
+        "    header.incompat_flags = 0",
+        "    header.compat_flags = data[start + 3]",
+        "    msgbuf = bytearray(data[start:end])",
     ]
     # pymavlink's decode sets _payload from byte 6 of the frame, inside the
     # MAVLink 2 header; kept, since it is what its objects hold.
@@ -204,28 +242,45 @@ def _source(cls: type[Any]) -> str:
 
 
 def _layout(cls: type[Any]) -> MessageLayout:
+    id_bytes = cls.id.to_bytes(3, "little")
+    crc_extra = bytes((cls.crc_extra,))
     namespace: dict[str, Any] = {
         "_pack": cls.unpacker.pack,
+        "_unpack": cls.unpacker.unpack,
+        "_unpack_from": cls.unpacker.unpack_from,
+        "_size": cls.unpacker.size,
         "_new": object.__new__,
         "_cls": cls,
+        "_Header": mavlink.MAVLink_header,
+        "_msg_id": cls.id,
         "_fieldnames": cls.fieldnames,
         "_type": cls.msgname,
         "_instance_field": cls.instance_field,
         "_instance_offset": cls.instance_offset,
+        "_head": _HEADER_AFTER_MARKER.pack,
+        "_len": len,  # a field may be called "len" (GPS_INJECT_DATA)
+        "_id": id_bytes,
+        "_marker": _MARKER_BYTE,
+        "_crc": mcrf4xx,
+        "_crc_extra": crc_extra,
+        "_crc_pack": _CRC.pack,
     }
     exec(compile(_source(cls), f"<framing of {cls.msgname}>", "exec"), namespace)
-    payload_from = namespace[cls.msgname]
+    payload_from = namespace["payload_from"]
     payload_from.__defaults__ = cls.__init__.__defaults__
+    frame_fields = namespace[cls.msgname]
+    frame_fields.__defaults__ = cls.__init__.__defaults__
     return MessageLayout(
         cls=cls,
         msg_id=cls.id,
         name=cls.msgname,
         payload=cls.unpacker,
-        id_bytes=cls.id.to_bytes(3, "little"),
-        crc_extra=bytes((cls.crc_extra,)),
+        id_bytes=id_bytes,
+        crc_extra=crc_extra,
         payload_of=namespace["payload_of"],
         payload_from=payload_from,
-        build=namespace["build"],
+        frame_fields=frame_fields,
+        read=namespace["read"],
     )
 
 
