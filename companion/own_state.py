@@ -20,7 +20,6 @@ bank). Poses are the body frame's (ATTITUDE's yaw and pitch): the camera's.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -81,7 +80,7 @@ class OwnStateTracker:
     def on_local_position(self, msg: MavMessage) -> OwnState | None:
         """Take a LOCAL_POSITION_NED; one with a non-finite field is refused (None, and
         ``refused`` counts it): a NaN would otherwise reach every later setpoint."""
-        if not _finite(msg, ("x", "y", "z", "vx", "vy", "vz")):
+        if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
             self.refused += 1
             return None
         if _older(msg, self._position):
@@ -105,8 +104,7 @@ class OwnStateTracker:
 
     def on_attitude(self, msg: MavMessage) -> OwnState | None:
         """Take an ATTITUDE (refused like a bad LOCAL_POSITION_NED)."""
-        fields = ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
-        if not _finite(msg, fields):
+        if not _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
             self.refused += 1
             return None
         if _older(msg, self._attitude):
@@ -141,19 +139,24 @@ class OwnStateTracker:
         t_last, last = self._history[-1]
         if time_s >= t_last:
             dt = time_s - t_last
-            pos = tuple(p + v * dt for p, v in zip(last.pos_ned_m, last.vel_ned_m_s, strict=True))
+            (x, y, z), (vx, vy, vz) = last.pos_ned_m, last.vel_ned_m_s
             chi_rate, gamma_rate = self._angle_rates()
             return Pose(
-                (pos[0], pos[1], pos[2]),
+                (x + vx * dt, y + vy * dt, z + vz * dt),
                 last.body_yaw_rad + chi_rate * dt,
                 last.body_pitch_rad + gamma_rate * dt,
             )
         t_first, first = self._history[0]
         if time_s <= t_first:
             return Pose(first.pos_ned_m, first.body_yaw_rad, first.body_pitch_rad)
-        for older, newer in itertools.pairwise(self._history):
-            if older[0] <= time_s <= newer[0]:
-                return _interpolate(older, newer, time_s)
+        history = self._history
+        # Camera images are a step or less old: search from the newest end for the last
+        # state strictly before time_s (the times increase strictly), which pairs a time
+        # on a state with the interval that ends there, as a search from the oldest does.
+        for i in range(len(history) - 2, -1, -1):
+            older = history[i]
+            if older[0] < time_s:
+                return _interpolate(older, history[i + 1], time_s)
         raise AssertionError("history is ordered")
 
     def _angle_rates(self) -> tuple[float, float]:
@@ -173,8 +176,11 @@ def _older(msg: MavMessage, latest: MavMessage | GlobalAsLocal | None) -> bool:
     return latest is not None and int(msg.time_boot_ms) < int(latest.time_boot_ms)
 
 
-def _finite(msg: MavMessage, fields: tuple[str, ...]) -> bool:
-    return all(math.isfinite(getattr(msg, name)) for name in fields)
+def _finite(a: float, b: float, c: float, d: float, e: float, f: float) -> bool:
+    isfinite = math.isfinite
+    return (
+        isfinite(a) and isfinite(b) and isfinite(c) and isfinite(d) and isfinite(e) and isfinite(f)
+    )
 
 
 def hermite_position(
@@ -186,11 +192,13 @@ def hermite_position(
     u = (time_s - t0_s) / h
     u2, u3 = u * u, u * u * u
     h00, h10, h01, h11 = 2 * u3 - 3 * u2 + 1, u3 - 2 * u2 + u, -2 * u3 + 3 * u2, u3 - u2
-    pos = tuple(
-        h00 * a + h10 * h * va + h01 * b + h11 * h * vb
-        for a, va, b, vb in zip(p0, v0, p1, v1, strict=True)
+    (a0, a1, a2), (va0, va1, va2), (b0, b1, b2), (vb0, vb1, vb2) = p0, v0, p1, v1
+    pos = (
+        h00 * a0 + h10 * h * va0 + h01 * b0 + h11 * h * vb0,
+        h00 * a1 + h10 * h * va1 + h01 * b1 + h11 * h * vb1,
+        h00 * a2 + h10 * h * va2 + h01 * b2 + h11 * h * vb2,
     )
-    return (pos[0], pos[1], pos[2]), u
+    return pos, u
 
 
 def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: float) -> Pose:
