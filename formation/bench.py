@@ -385,6 +385,12 @@ def results_json(results: list[BenchResult], dt_s: float) -> str:
     return json.dumps({"dt_s": dt_s, "runs": rows}, indent=2)
 
 
+def _sizes(data: dict[str, Any], choices: Sequence[PerProcess]) -> list[int]:
+    """The companions per process each choice gives this scenario, each size once."""
+    companions = sum(1 for v in data["vehicles"] if v.get("companion", True))
+    return list(dict.fromkeys(per_process(k, companions) for k in choices))
+
+
 def run_bench(
     scenarios: list[str],
     uavs: list[int],
@@ -407,11 +413,12 @@ def run_bench(
     for n in uavs:
         cases.append((f"grid{n}", generated_scenario(n, duration_s or 10.0)))
     for label, data in cases:
-        for k in companions_per_process:
+        sizes = _sizes(data, companions_per_process)
+        for k in sizes:
             results.append(bench_processes(label, data, out, True, k))
         results.append(bench_in_memory(label, data))
         if realtime:
-            for k in companions_per_process:
+            for k in sizes:
                 results.append(bench_processes(label, data, out, False, k))
     dt_s = float(cases[0][1]["dt_s"]) if cases else 0.01
     if as_json:
