@@ -90,12 +90,9 @@ def run_companions(
         for runner in runners:
             opened.append(runner)
             runner.open()
-        flying = list(runners)
         control = PipeLines(control_fd) if control_fd is not None else None
         with _stop_on_signals(wake_w) as signals:
-            serve(flying, wake_r, signals, stop_check, control)
-        killed = {id(r) for r in runners} - {id(r) for r in flying}
-        opened = [r for r in opened if id(r) not in killed]  # closed when killed
+            serve(list(runners), wake_r, signals, stop_check, control)
         return 0
     finally:
         for runner in opened:
@@ -224,6 +221,8 @@ class CompanionRunner:
         self._setpoints_seen = 0
         self.ready_s: float | None = None
         """Process start to its first datagram out (imports done, sockets open)."""
+        self.closed = False
+        """Closed: its stats written (or not, if killed) and its sockets closed."""
         self.first_setpoint_s: float | None = None
         """Process start to its first setpoint (in lockstep: once the plant steps, which
         waits for every companion)."""
@@ -252,7 +251,10 @@ class CompanionRunner:
 
     def close(self, write_stats: bool = True) -> None:
         """Write the stats (unless told not to: a companion killed in a worker writes none,
-        as a killed process does not) and close the sockets."""
+        as a killed process does not) and close the sockets; once."""
+        if self.closed:
+            return
+        self.closed = True
         if write_stats:
             self._write_stats()
         if self.link is not None:
