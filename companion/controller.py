@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from companion.differentiator import (
     DifferentiatorForm,
@@ -109,8 +110,7 @@ class ControllerGains:
         )
 
 
-@dataclass(frozen=True, slots=True)
-class AccelCommand:
+class AccelCommand(NamedTuple):
     """Velocity-frame inputs before and after the Eq. (2) bounds."""
 
     accel_unsaturated_m_s2: Vec3
@@ -121,8 +121,7 @@ class AccelCommand:
     """Which axes were clipped."""
 
 
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     """Everything one controller step computed."""
 
     pos_error_ned_m: Vec3

@@ -44,7 +44,7 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -234,8 +234,7 @@ class EstimatorCounters:
     """Rejections since the last accepted measurement or (re)start."""
 
 
-@dataclass(frozen=True, slots=True)
-class NeighbourEstimate:
+class NeighbourEstimate(NamedTuple):
     """The neighbour's estimated state at one time."""
 
     time_s: float
@@ -416,11 +415,13 @@ class _ExtendedKalmanFilter:
         self.x = self.F @ self.x
 
     def predict(self) -> None:
-        """filterpy's ``predict``: ``P = dot(F, P).dot(F.T) + Q`` (np.dot, as filterpy)."""
+        """filterpy's ``predict``: ``P = dot(F, P).dot(F.T) + Q`` (np.dot, as filterpy).
+        The priors are copies, as filterpy's (``ndarray.copy``, the same values as its
+        ``np.copy`` at half the cost)."""
         self.predict_x()
         self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
-        self.x_prior = np.copy(self.x)
-        self.P_prior = np.copy(self.P)
+        self.x_prior = self.x.copy()
+        self.P_prior = self.P.copy()
 
     def update(
         self,
@@ -432,20 +433,32 @@ class _ExtendedKalmanFilter:
         hx_args: tuple[object, ...] = (),
         residual: Callable[[FloatArray, FloatArray], FloatArray] = np.subtract,
     ) -> None:
-        if R is None:
-            R = self.R
         H = HJacobian(self.x, *args)
-        PHT = self.P @ H.T
-        self.S = H @ PHT + R
-        self.SI = inverse_3x3(self.S) if self.dim_z == 3 else np.asarray(np.linalg.inv(self.S))
-        self.K = PHT @ self.SI
-        self.y = residual(z, Hx(self.x, *hx_args))
-        self.x = self.x + self.K @ self.y
-        I_KH = self._I - self.K @ H
-        self.P = I_KH @ self.P @ I_KH.T + self.K @ R @ self.K.T
-        self.z = np.array(z, copy=True)
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()
+        hx = Hx(self.x, *hx_args)
+        self.update_linearised(z, H, self.R if R is None else R, hx, residual)
+
+    def update_linearised(
+        self,
+        z: FloatArray,
+        H: FloatArray,
+        R: FloatArray,
+        hx: FloatArray,
+        residual: Callable[[FloatArray, FloatArray], FloatArray],
+    ) -> None:
+        """``update`` with the Jacobian and ``h(x)`` at the state given: the same
+        operations, without the calls that make them."""
+        P = self.P
+        PHT = P @ H.T
+        self.S = S = H @ PHT + R
+        self.SI = SI = inverse_3x3(S) if self.dim_z == 3 else np.asarray(np.linalg.inv(S))
+        self.K = K = PHT @ SI
+        self.y = y = residual(z, hx)
+        self.x = x = self.x + K @ y
+        I_KH = self._I - K @ H
+        self.P = P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        self.z = z.copy()
+        self.x_post = x.copy()
+        self.P_post = P.copy()
 
 
 def _quadratic_form(y: list[float], m: list[list[float]]) -> float:
@@ -560,8 +573,16 @@ class NeighbourEstimator:
         observer_gamma_rad: float,
     ) -> UpdateOutcome:
         """Use one measurement; the observer's pose is the one at ``m.image_time_s``."""
-        pose = (*observer_pos_ned_m, observer_chi_rad, observer_gamma_rad)
-        if not _valid(m) or not all(math.isfinite(x) for x in pose):
+        isfinite = math.isfinite
+        ox, oy, oz = observer_pos_ned_m
+        if not (
+            _valid(m)
+            and isfinite(ox)
+            and isfinite(oy)
+            and isfinite(oz)
+            and isfinite(observer_chi_rad)
+            and isfinite(observer_gamma_rad)
+        ):
             self._invalid += 1
             return UpdateOutcome.INVALID
         if self._time_s is not None and m.image_time_s < self._time_s:
@@ -583,11 +604,7 @@ class NeighbourEstimator:
 
         px, py, pz = self._pos_idx
         state = x_pred[:, 0].tolist()
-        rel = (
-            state[px] - observer_pos_ned_m[0],
-            state[py] - observer_pos_ned_m[1],
-            state[pz] - observer_pos_ned_m[2],
-        )
+        rel = (state[px] - ox, state[py] - oy, state[pz] - oz)
         h, jac = _measure(rel, observer_chi_rad, observer_gamma_rad)
         H, hx, z, R = self._H, self._hx, self._z, ekf.R
         for row in range(3):
@@ -596,7 +613,7 @@ class NeighbourEstimator:
         z[0, 0], z[1, 0], z[2, 0] = m.range_m, m.azimuth_rad, m.elevation_rad
         R[0, 0] = m.range_std_m**2
         R[1, 1] = R[2, 2] = m.angle_std_rad**2
-        ekf.update(z, self._jacobian_at, self._hx_at, residual=_wrapped_residual)
+        ekf.update_linearised(z, H, R, hx, _wrapped_residual)
 
         nis = _quadratic_form(ekf.y[:, 0].tolist(), ekf.SI.tolist())
         self._last_nis = nis
@@ -611,12 +628,6 @@ class NeighbourEstimator:
         self._accepted += 1
         self._consecutive_rejections = 0
         return UpdateOutcome.ACCEPTED
-
-    def _jacobian_at(self, _x: FloatArray) -> FloatArray:
-        return self._H
-
-    def _hx_at(self, _x: FloatArray) -> FloatArray:
-        return self._hx
 
     def _transition(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
         key = round(dt_s / _DT_QUANTUM_S)

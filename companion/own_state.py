@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from mavlink_dialect.codec import MavMessage
 from mavlink_dialect.geodesy import geodetic_to_ned
@@ -53,8 +54,7 @@ def global_to_local(msg: MavMessage, home: tuple[float, float, float]) -> Global
     )
 
 
-@dataclass(frozen=True, slots=True)
-class Pose:
+class Pose(NamedTuple):
     """Where the vehicle was and how its body frame (the camera's) was turned."""
 
     pos_ned_m: Vec3

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from mavlink_dialect.codec import MavMessage
 from mavlink_dialect.generated import formation as mavlink
@@ -149,8 +149,7 @@ class SetpointRefusal(enum.Enum):
     NOT_FINITE = "not_finite"
 
 
-@dataclass(frozen=True, slots=True)
-class AccelSetpoint:
+class AccelSetpoint(NamedTuple):
     """An acceleration setpoint as received, in its own frame."""
 
     time_boot_ms: int

@@ -24,7 +24,7 @@ ATTITUDE.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from mavlink_dialect.codec import MavMessage
 from mavlink_dialect.generated import formation as mavlink
@@ -41,8 +41,7 @@ def time_boot_ms(time_s: float) -> int:
     return round(time_s * 1000.0) & 0xFFFFFFFF
 
 
-@dataclass(frozen=True, slots=True)
-class OwnState:
+class OwnState(NamedTuple):
     """A vehicle's state as its telemetry tells it, all in NED."""
 
     time_boot_ms: int

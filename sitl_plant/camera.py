@@ -20,7 +20,7 @@ elevation (clamped to [-pi/2, pi/2]).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -28,8 +28,7 @@ from sitl_plant.config import CameraConfig
 from sitl_plant.dynamics import NUMPY_ABOVE_UAVS, FloatArray
 
 
-@dataclass(frozen=True, slots=True)
-class Detection:
+class Detection(NamedTuple):
     """One noisy detection of ``detected`` by ``observer`` (0-based vehicle indices)."""
 
     observer: int
@@ -39,8 +38,7 @@ class Detection:
     elevation_rad: float
 
 
-@dataclass(frozen=True, slots=True)
-class FrameCounts:
+class FrameCounts(NamedTuple):
     """Neighbour pairs of one camera frame of the whole fleet, by outcome."""
 
     detected: int

@@ -8,7 +8,7 @@ perfect: the plant simulates the formation's camera, not an INS.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from mavlink_dialect.codec import MavMessage
 from mavlink_dialect.config_base import HomeConfig
@@ -26,8 +26,7 @@ from mavlink_dialect.telemetry import (
 from sitl_plant.flight_modes import FlightState
 
 
-@dataclass(frozen=True, slots=True)
-class Kinematics:
+class Kinematics(NamedTuple):
     """One UAV's true state at one instant (paper Eq. 1 state and rates)."""
 
     time_s: float
