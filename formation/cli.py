@@ -307,6 +307,29 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+BUDGET_FLAGS = ("--seeds", "--duration", "--bisection-steps", "--max-delay")
+
+
+def cmd_latency_budget(args: argparse.Namespace) -> int:
+    from formation.latency_budget import SimulationSettings
+    from formation.latency_budget_report import run_latency_budget
+
+    given = {
+        "seeds": args.seeds,
+        "duration_s": args.duration,
+        "bisection_steps": args.bisection_steps,
+        "max_added_s": args.max_delay,
+    }
+    for flag, value in zip(BUDGET_FLAGS, given.values(), strict=True):
+        if value is not None and not value > 0:
+            raise ConfigError(f"{flag}: must be positive, got {value}")
+    simulation = None
+    if not args.no_simulation:
+        simulation = SimulationSettings(**{k: v for k, v in given.items() if v is not None})
+    out = Path(args.out) if args.out else None
+    return run_latency_budget(Path(args.scenario), out, args.json, simulation)
+
+
 def _per_process(text: str) -> PerProcess:
     try:
         return parse_per_process(text)
@@ -481,7 +504,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.set_defaults(func=cmd_bench)
     camera_cli.add_parser(sub)
+    _add_latency_budget(sub)
     return parser
+
+
+def _add_latency_budget(sub: Any) -> None:
+    budget = sub.add_parser(
+        "latency-budget",
+        help="extra delay each follower loop tolerates: exact linear margin, LMI bound, "
+        "simulated (docs/latency-budget.md)",
+        epilog="exit status: 0 done, 2 bad input (no such scenario, no followers)",
+    )
+    budget.add_argument("scenario", metavar="SCENARIO")
+    budget.add_argument("--json", action="store_true", help="print the result as JSON")
+    budget.add_argument(
+        "--out",
+        metavar="DIR",
+        help="where the JSON and plot go (default runs/latency-budget-NAME-UTCTIME)",
+    )
+    budget.add_argument("--seeds", type=int, metavar="N", help="simulate N seeds (default 3)")
+    budget.add_argument(
+        "--duration", type=float, metavar="S", help="simulated duration (default the scenario's)"
+    )
+    budget.add_argument(
+        "--bisection-steps", type=int, metavar="N", help="at most N bisection steps (default 6)"
+    )
+    budget.add_argument(
+        "--max-delay",
+        type=float,
+        metavar="S",
+        help="largest added delay simulated (default twice the exact margin)",
+    )
+    budget.add_argument("--no-simulation", action="store_true", help="the linear figures only")
+    budget.set_defaults(func=cmd_latency_budget)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
