@@ -389,6 +389,10 @@ class _ExtendedKalmanFilter:
     runs for every camera frame of every UAV. Left out: the control input, the
     likelihood and Mahalanobis properties (filterpy computes them with ``scipy.stats``)
     and ``predict_update``. tests/test_estimator.py checks it against filterpy.
+
+    Products are ``ndarray.dot`` calls: the BLAS calls of ``@`` (and of filterpy's
+    ``np.dot``) at half the cost of ``@``'s dispatch for arrays this small (0.35 us
+    against 0.7 us; tests/test_speed_ekf.py checks they give the same bits).
     """
 
     def __init__(self, dim_x: int, dim_z: int) -> None:
@@ -412,14 +416,14 @@ class _ExtendedKalmanFilter:
 
     def predict_x(self) -> None:
         """filterpy's, without the control input."""
-        self.x = self.F @ self.x
+        self.x = self.F.dot(self.x)
 
     def predict(self) -> None:
-        """filterpy's ``predict``: ``P = dot(F, P).dot(F.T) + Q`` (np.dot, as filterpy).
+        """filterpy's ``predict``: ``P = dot(F, P).dot(F.T) + Q``.
         The priors are copies, as filterpy's (``ndarray.copy``, the same values as its
         ``np.copy`` at half the cost)."""
         self.predict_x()
-        self.P = np.dot(self.F, self.P).dot(self.F.T) + self.Q
+        self.P = self.F.dot(self.P).dot(self.F.T) + self.Q
         self.x_prior = self.x.copy()
         self.P_prior = self.P.copy()
 
@@ -448,14 +452,14 @@ class _ExtendedKalmanFilter:
         """``update`` with the Jacobian and ``h(x)`` at the state given: the same
         operations, without the calls that make them."""
         P = self.P
-        PHT = P @ H.T
-        self.S = S = H @ PHT + R
+        PHT = P.dot(H.T)
+        self.S = S = H.dot(PHT) + R
         self.SI = SI = inverse_3x3(S) if self.dim_z == 3 else np.asarray(np.linalg.inv(S))
-        self.K = K = PHT @ SI
+        self.K = K = PHT.dot(SI)
         self.y = y = residual(z, hx)
-        self.x = x = self.x + K @ y
-        I_KH = self._I - K @ H
-        self.P = P = I_KH @ P @ I_KH.T + K @ R @ K.T
+        self.x = x = self.x + K.dot(y)
+        I_KH = self._I - K.dot(H)
+        self.P = P = I_KH.dot(P).dot(I_KH.T) + K.dot(R).dot(K.T)
         self.z = z.copy()
         self.x_post = x.copy()
         self.P_post = P.copy()
@@ -563,7 +567,7 @@ class NeighbourEstimator:
         if dt <= 0.0:
             return self._estimate(time_s, self._ekf.x, self._ekf.P.copy())
         f, q = self._transition(dt)
-        return self._estimate(time_s, f @ self._ekf.x, f @ self._ekf.P @ f.T + q)
+        return self._estimate(time_s, f.dot(self._ekf.x), f.dot(self._ekf.P).dot(f.T) + q)
 
     def update(
         self,

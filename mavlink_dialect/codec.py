@@ -51,6 +51,7 @@ MavMessage = Any
 
 _INITIAL_EXPECTED_LENGTH = mavlink.HEADER_LEN_V1 + 2
 _V1_OVERHEAD = mavlink.HEADER_LEN_V1 + CHECKSUM_LEN
+_V2_OVERHEAD = HEADER_LEN + CHECKSUM_LEN
 _NEXT_MARKER = re.compile(rb"[\xfd\xfe]")
 """Where pymavlink's robust parser ends a run of garbage."""
 
@@ -84,8 +85,6 @@ class DecodeError:
 
 FrameFilter = Callable[[bytes, int, int, int], bool]
 """(datagram, frame start, frame end, message id) -> whether to skip the frame."""
-_SKIPPED = object()
-"""A valid frame a ``FrameFilter`` skipped (never returned)."""
 
 
 class Decoded(NamedTuple):
@@ -255,11 +254,45 @@ class MavCodec:
         start = 0
         while start < size:
             marker = data[start]
-            if marker == MAVLINK2_MARKER:
+            if marker == MAVLINK2_MARKER and size - start >= 3 and not data[start + 2]:
+                # An unsigned MAVLink 2 frame, filed as ``MAVLink.decode`` and ``_sort``
+                # would (inline: the codec's hottest path).
+                end = start + data[start + 1] + _V2_OVERHEAD
+                if end > size:
+                    break
+                msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+                layout = layouts.get(msg_id) or layout_of(msg_id)
+                if layout is None:
+                    errors.append(_frame_error(data, start, end, msg_id, None))
+                    start = end
+                    continue
+                if skip is None or not skip(data, start, end, msg_id):
+                    msg = layout.read(data, start, end)
+                    if msg is None:
+                        errors.append(_frame_error(data, start, end, msg_id, layout))
+                        start = end
+                        continue
+                    messages.append(msg)
+                elif layout.checksum(data, start, end) == carried_checksum(data, end):
+                    skipped += 1
+                else:
+                    errors.append(_frame_error(data, start, end, msg_id, layout))
+                    start = end
+                    continue
+                source = (data[start + 5], data[start + 6])
+                seq = data[start + 4]
+                last = last_seq.get(source)
+                if last is not None:
+                    gap = (seq - last) & 0xFF
+                    if gap:  # gap 0 is a duplicate, not a loss
+                        self.frames_lost += gap - 1
+                last_seq[source] = seq
+                start = end
+            elif marker == MAVLINK2_MARKER:
                 if size - start < 3:
                     break
                 flags = data[start + 2]
-                end = start + data[start + 1] + HEADER_LEN + CHECKSUM_LEN
+                end = start + data[start + 1] + _V2_OVERHEAD
                 if flags & IFLAG_SIGNED:
                     end += SIGNATURE_LEN
                 if end > size:
@@ -269,40 +302,11 @@ class MavCodec:
                     errors.append(
                         DecodeError(
                             DecodeErrorKind.MALFORMED,
-                            f"invalid incompat_flags 0x{flags:x} 0x{marker:x} "
-                            f"{HEADER_LEN + CHECKSUM_LEN}",
+                            f"invalid incompat_flags 0x{flags:x} 0x{marker:x} {_V2_OVERHEAD}",
                         )
                     )
-                elif flags:
-                    self._decode_frame_with_pymavlink(data[start:end], messages, errors)
                 else:
-                    # One unsigned MAVLink 2 frame, filed as ``MAVLink.decode`` and ``_sort``
-                    # would (inline: the codec's hottest path).
-                    msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
-                    layout = layouts.get(msg_id) or layout_of(msg_id)
-                    if layout is None:
-                        msg = None
-                    elif skip is not None and skip(data, start, end, msg_id):
-                        if layout.checksum(data, start, end) != carried_checksum(data, end):
-                            msg = None
-                        else:
-                            skipped += 1
-                            msg = _SKIPPED
-                    else:
-                        msg = layout.read(data, start, end)
-                    if msg is None:
-                        errors.append(_frame_error(data, start, end, msg_id, layout))
-                    else:
-                        if msg is not _SKIPPED:
-                            messages.append(msg)
-                        source = (data[start + 5], data[start + 6])
-                        seq = data[start + 4]
-                        last = last_seq.get(source)
-                        if last is not None:
-                            gap = (seq - last) & 0xFF
-                            if gap:  # gap 0 is a duplicate, not a loss
-                                self.frames_lost += gap - 1
-                        last_seq[source] = seq
+                    self._decode_frame_with_pymavlink(data[start:end], messages, errors)
                 start = end
             elif marker == MAVLINK1_MARKER:
                 if size - start < 3:

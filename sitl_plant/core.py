@@ -283,10 +283,8 @@ class PlantCore:
         if index in self.dead:
             self.counters["uplink_from_dead_companion"] += 1
             return 0
-        pipe = self.links.pipe("uplink", index) if self.started else None
+        pipe = self.links.pipe_or_count("uplink", index) if self.started else None
         if pipe is None:
-            if self.started:
-                self.links.counted("uplink", index)
             return self._deliver_link(index, data)
         arrived = self.arrival_codecs[index].decode(data).messages
         vehicle = self.vehicles[index]
@@ -335,7 +333,7 @@ class PlantCore:
             self._handle_from_companion(vehicle, msg)
         if decoded.messages:
             self._opened(index)
-        if _from_vehicle_system(decoded.messages, vehicle.sysid):
+        if self._hearing(index) and _from_vehicle_system(decoded.messages, vehicle.sysid):
             self._heard(index)
         return len(decoded.messages)
 
@@ -346,8 +344,13 @@ class PlantCore:
         if self.started and not self.peer_heard[index]:  # a tool: the step's telemetry now
             self._emit_link_telemetry(self.vehicles[index], self._kinematics[index])
 
+    def _hearing(self, index: int) -> bool:
+        """Whether hearing vehicle ``index``'s companion would change anything (else
+        ``_heard`` does nothing, and what a datagram holds need not be looked at)."""
+        return not self.peer_heard[index] or index in self.rejoining
+
     def _heard(self, index: int) -> None:
-        if self.peer_heard[index] and index not in self.rejoining:
+        if not self._hearing(index):
             return
         self.peer_heard[index] = True
         if index in self.rejoining:
@@ -487,15 +490,15 @@ class PlantCore:
         if not frames:
             return
         stamp = self._stamp
-        self.tlog.extend(stamp + frame for frame in frames)
+        tlog = self.tlog
+        for frame in frames:
+            tlog.append(stamp + frame)
         self._through(channel, index, b"".join(frames))
 
     def _through(self, channel: Channel, index: int, data: bytes) -> None:
         link = _LINK_OF[channel]
-        pipe = self.links.pipe(link, index) if self.started else None
+        pipe = self.links.pipe_or_count(link, index) if self.started else None
         if pipe is None:
-            if self.started:
-                self.links.counted(link, index)
             self.outgoing.append(Datagram(channel, index, data))
             return
         pipe.send(data, self.time_s, outage=self.schedule.out(link, index, self.step_index))

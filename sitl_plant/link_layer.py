@@ -84,6 +84,14 @@ class LinkLayer:
         """A datagram went through a perfect channel."""
         self.ideal_sent[(link, index)] += 1
 
+    def pipe_or_count(self, link: str, index: int) -> LinkImpairment | None:
+        """``pipe``, and a perfect channel's datagram ``counted``, in one look-up."""
+        key = (link, index)
+        pipe = self.pipes.get(key)
+        if pipe is None:
+            self.ideal_sent[key] += 1
+        return pipe
+
     def counters(self, sysids: list[int]) -> dict[str, object]:
         """``counters.json``'s ``links``: per vehicle (by system id) and channel."""
         channels = {key: _ideal_counters(sent) for key, sent in self.ideal_sent.items()}

@@ -43,13 +43,15 @@ class StreamSchedule:
         self._dt_s = dt_s
         self._defaults = {name: _interval_steps(getattr(rates, name), dt_s) for name in STREAM_IDS}
         self._intervals = dict(self._defaults)
+        self._on: list[tuple[str, int]] = []
+        """The streams that are on, with their intervals, in ``STREAM_IDS`` order."""
+        self._changed()
+
+    def _changed(self) -> None:
+        self._on = [(n, i) for n, i in self._intervals.items() if i is not None]
 
     def due(self, step: int) -> list[str]:
-        return [
-            name
-            for name, interval in self._intervals.items()
-            if interval is not None and step % interval == 0
-        ]
+        return [name for name, interval in self._on if step % interval == 0]
 
     def interval_us(self, msg_id: int) -> int | None:
         """Current interval of a stream in microseconds; None when off or not a stream."""
@@ -62,6 +64,7 @@ class StreamSchedule:
     def set_rate_hz(self, name: str, rate_hz: float) -> None:
         """A stream's rate as a parameter sets it: 0 switches it off."""
         self._intervals[name] = _interval_steps(rate_hz, self._dt_s)
+        self._changed()
 
     def set_interval(self, msg_id: int, interval_us: float) -> bool:
         """Apply SET_MESSAGE_INTERVAL; False when ``msg_id`` is not a stream here or the
@@ -75,4 +78,5 @@ class StreamSchedule:
             self._intervals[name] = None
         else:
             self._intervals[name] = max(1, round(interval_us * 1e-6 / self._dt_s))
+        self._changed()
         return True

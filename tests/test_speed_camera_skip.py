@@ -69,7 +69,8 @@ def corrupt(data: bytes, draw: Any) -> bytes:
         return data[: draw(st.integers(0, len(data) - 1))]
     if how == "length":  # a header that announces another payload length
         return data[:1] + bytes((draw(st.integers(0, 255)),)) + data[2:]
-    return draw(st.binary(max_size=8)) + data
+    garbage: bytes = draw(st.binary(max_size=8))
+    return garbage + data
 
 
 @st.composite
