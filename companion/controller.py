@@ -42,7 +42,7 @@ from companion.differentiator import (
     DifferentiatorParams,
     SecondOrderDifferentiator,
 )
-from companion.trajectory import DesiredPath
+from companion.trajectory import DesiredPath, PathPoint
 from mavlink_dialect.telemetry import wrap_pi
 
 Vec3 = tuple[float, float, float]
@@ -355,7 +355,27 @@ def step_leader(
     periods: int = 1,
 ) -> ControlOutput:
     """Leader mode: the reference is the desired path and its exact derivative, no offset."""
-    point = path.at(time_s)
+    return step_leader_at(
+        controller,
+        path.at(time_s),
+        own_pos_ned_m,
+        own_speed_m_s,
+        own_chi_rad,
+        own_gamma_rad,
+        periods,
+    )
+
+
+def step_leader_at(
+    controller: FormationController,
+    point: PathPoint,
+    own_pos_ned_m: Vec3,
+    own_speed_m_s: float,
+    own_chi_rad: float,
+    own_gamma_rad: float,
+    periods: int = 1,
+) -> ControlOutput:
+    """``step_leader`` with the path already evaluated at the step's time (``point``)."""
     return controller.step(
         own_pos_ned_m,
         own_speed_m_s,

@@ -46,7 +46,7 @@ from companion.controller import (
     ControlOutput,
     FormationController,
     level_flight_accel,
-    step_leader,
+    step_leader_at,
 )
 from companion.differentiator import DifferentiatorForm
 from companion.engagement import Engagement
@@ -86,6 +86,7 @@ HEARTBEAT_PERIOD_S = 1.0
 MAX_PERIODS = 50
 """Missed control steps the differentiators catch up on (beyond, Ad ** k is ~0)."""
 NAN3 = (math.nan, math.nan, math.nan)
+_NONE_WAITED: frozenset[int] = frozenset()
 
 
 def controller_gains(config: CompanionConfig) -> ControllerGains:
@@ -186,7 +187,7 @@ class CompanionCore:
         self._pending: list[MavMessage] = []
         """Lockstep: camera packets wait for the telemetry of their step (or a later one),
         so that the pose at their image time is interpolated, not extrapolated."""
-        self._waited: set[int] = set()
+        self._waited: set[int] | frozenset[int] = _NONE_WAITED
         """Ids of pending packets kept past a step, waiting for telemetry that covers them."""
         self._last_step_s: float | None = None
         self._telemetry_now_s: float | None = None
@@ -405,7 +406,7 @@ class CompanionCore:
                 self.counters["camera_late_for_its_step"] += 1
             self._measure(msg, time_s)
         self._pending = waiting
-        self._waited = {id(msg) for msg in waiting}
+        self._waited = {id(msg) for msg in waiting} if waiting else _NONE_WAITED
         last_step_s = self._last_step_s
         self._last_step_s = time_s
         periods = 1
@@ -417,8 +418,8 @@ class CompanionCore:
         desired_pos: tuple[float, float, float] | None = None
         if self.path is not None:
             path_time_s = self._path_time_s(time_s)
-            output = step_leader(self.controller, self.path, path_time_s, *_own(own), periods)
             point = self.path.at(path_time_s)
+            output = step_leader_at(self.controller, point, *_own(own), periods)
             ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
             desired_pos = ref_pos
         elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
@@ -460,7 +461,9 @@ class CompanionCore:
         self.last_solve_time_us = solve_us
         status = self._status(time_s, state, ref_pos, ref_vel, estimate, output, accel, solve_us)
         frames = [*answer, self.link.encode_fields(MSG_ID_FORMATION_STATUS, *status)]
-        frames.extend(self.link.encode(m) for m in self.engagement.due(time_s))
+        commands = self.engagement.due(time_s)
+        if commands:
+            frames.extend(map(self.link.encode, commands))
         if self.lockstep and time_s >= self._next_vehicle_heartbeat_s:
             self._next_vehicle_heartbeat_s = time_s + HEARTBEAT_PERIOD_S
             frames.append(self.link.encode(_heartbeat()))

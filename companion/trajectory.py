@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 Vec3 = tuple[float, float, float]
 
@@ -125,8 +126,7 @@ class Series:
         return self.jet(s)[3]
 
 
-@dataclass(frozen=True, slots=True)
-class PathPoint:
+class PathPoint(NamedTuple):
     """The desired path at one time, all NED."""
 
     time_s: float
@@ -171,10 +171,10 @@ class DesiredPath:
         z, h1, h2, _ = self.z_of_x.jet(x)
         f1_sq = f1 * f1
         return PathPoint(
-            time_s=time_s,
-            pos_ned_m=(x, y, z),
-            vel_ned_m_s=(f1, g1 * f1, h1 * f1),
-            accel_ned_m_s2=(f2, f2 * g1 + f1_sq * g2, f2 * h1 + f1_sq * h2),
+            time_s,
+            (x, y, z),
+            (f1, g1 * f1, h1 * f1),
+            (f2, f2 * g1 + f1_sq * g2, f2 * h1 + f1_sq * h2),
         )
 
 

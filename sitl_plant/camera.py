@@ -144,12 +144,16 @@ def camera_frame(
     s_r, s_a = camera.range_sigma_m, camera.angle_sigma_rad
     half_pi, pi, tau = math.pi / 2, math.pi, math.tau
     detections = []
-    for k, (i, j, r, az, el) in enumerate(pairs):
-        a = az + s_a * noise[3 * k + 1]
+    k = 0
+    for i, j, r, az, el in pairs:
+        a = az + s_a * noise[k + 1]
         if not -pi < a <= pi:
             a = math.remainder(a, tau)
             a = pi if a == -pi else a
-        e = min(half_pi, max(-half_pi, el + s_a * noise[3 * k + 2]))
-        detections.append(Detection(i, j, max(0.0, r + s_r * noise[3 * k]), a, e))
+        e = el + s_a * noise[k + 2]
+        e = e if e > -half_pi else -half_pi  # min(half_pi, max(-half_pi, e)), NaN too
+        e = e if e < half_pi else half_pi
+        detections.append(Detection(i, j, max(0.0, r + s_r * noise[k]), a, e))
+        k += 3
     counts = FrameCounts(len(detections), outside_fov, outside_range, dropped)
     return detections, counts

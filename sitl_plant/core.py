@@ -141,6 +141,7 @@ class PlantCore:
         self.gcs_decoder = MavCodec(0, 0)
         self.gcs_enabled = config.gcs is not None
         self.by_sysid = {v.sysid: v for v in self.vehicles}
+        self._sysids = [v.sysid for v in self.vehicles]
         self.peer_heard = [False] * n
         """A vehicle's companion (a message from the vehicle's own system id) was heard:
         the lockstep waits for it and it is owed every step's answer."""
@@ -567,24 +568,30 @@ class PlantCore:
         frames: dict[int, list[bytes]] = {}
         detected_flag = mavlink.FORMATION_CAMERA_FLAGS_DETECTED
         schedule = self.schedule
-        for d in detections:
-            if schedule.any and schedule.blind(d.observer, self.step_index):
+        codecs, sysids, frame_index = self.camera_codecs, self._sysids, self.frame_index
+        range_sigma_m, angle_sigma_rad = camera.range_sigma_m, camera.angle_sigma_rad
+        for observer, detected, range_m, azimuth_rad, elevation_rad in detections:
+            if schedule.any and schedule.blind(observer, self.step_index):
                 self.counters["camera_blackout_detections"] += 1
                 continue
-            frame = self.camera_codecs[d.observer].encode_fields(
+            frame = codecs[observer].encode_fields(
                 MSG_ID_CAMERA_RELATIVE_BEARING,
                 time_usec,
-                self.frame_index,
-                self.vehicles[d.observer].sysid,
-                self.vehicles[d.detected].sysid,
-                d.range_m,
-                d.azimuth_rad,
-                d.elevation_rad,
-                camera.range_sigma_m,
-                camera.angle_sigma_rad,
+                frame_index,
+                sysids[observer],
+                sysids[detected],
+                range_m,
+                azimuth_rad,
+                elevation_rad,
+                range_sigma_m,
+                angle_sigma_rad,
                 detected_flag,
             )
-            frames.setdefault(d.observer, []).append(frame)
+            observer_frames = frames.get(observer)
+            if observer_frames is None:
+                frames[observer] = [frame]
+            else:
+                observer_frames.append(frame)
         for index, observer_frames in frames.items():
             self._send(Channel.CAMERA, index, observer_frames)
         self.frame_index += 1
