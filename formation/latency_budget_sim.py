@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from formation.inmemory import InMemoryFormation
-from formation.metrics import position_errors, settling_time_s, truth_from_rows
+from formation.metrics import position_errors, settling_time_s
+from formation.run_records import truth_from_rows
 from formation.scenario import Scenario
 
 DELAYED_CHANNELS = ("camera", "downlink")

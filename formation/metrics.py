@@ -1,9 +1,9 @@
 """Computing a run's metrics: formation errors, settling, input saturation, solve times.
 
 Pure: it takes the arrays ``formation.run_records`` reads from a run's files
-and computes plain numbers from them; it runs nothing and reads no clock.
-``run_metrics`` reads a run directory and computes; ``formation.summary``
-formats the result. The names of both are importable from here too.
+and computes plain numbers from them; it runs nothing, reads no file and no
+clock. ``formation.metrics_files`` reads a run directory, computes with this
+module and writes ``metrics.json``; ``formation.summary`` formats the result.
 
 Definitions (paper Section 4, Fig. 9):
 
@@ -31,6 +31,10 @@ Definitions (paper Section 4, Fig. 9):
   ``FORM_AX_MAX`` / ``FORM_AY_MAX`` / ``FORM_AZ_MAX`` the vehicle sent (a ground
   station's PARAM_SET), as the tlog records them. Without a tlog's
   ``StatusLog`` the scenario's bounds are used throughout.
+* ``input_chatter_m_s2`` is how much the applied input jumps from one step to the
+  next over the same last 10 s: sqrt(mean over the window's consecutive samples and
+  the three axes of (a_k - a_{k-1})^2), in m/s^2. A sliding-mode sign() term that
+  chatters at the sampling rate shows here; a smooth command is near 0.
 * ``wall_s`` and ``real_time_factor`` are the flight's: the plant's wall time
   from its first step to its last, so they leave out start-up (process
   starts, imports, waiting for the companions) and shutdown.
@@ -40,12 +44,10 @@ Definitions (paper Section 4, Fig. 9):
 
 from __future__ import annotations
 
-import json
 import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -60,52 +62,12 @@ from formation.run_records import (
     StatusSeries,
     Truth,
     VehicleTruth,
-    read_companion_stats,
-    read_counters,
-    read_statuses,
-    read_truth,
-    statuses_from_tlog,
-    truth_from_rows,
 )
 from formation.scenario import Scenario, companion_config
-from formation.summary import format_summary
 from mavlink_dialect.generated import formation as mavlink
-from sitl_plant.records import COUNTERS_FILE, TLOG_FILE, TRUTH_FILE
-
-__all__ = [
-    "METRICS_FILE",
-    "RMS_WINDOW_S",
-    "SATURATION_TOLERANCE_M_S2",
-    "ErrorSeries",
-    "FloatArray",
-    "Mode",
-    "StatusSeries",
-    "Truth",
-    "bounds_in_force",
-    "chain_offset_ned_m",
-    "compute_metrics",
-    "format_summary",
-    "percentiles",
-    "position_errors",
-    "read_companion_stats",
-    "read_counters",
-    "read_statuses",
-    "read_truth",
-    "reference_chain",
-    "rms",
-    "run_metrics",
-    "saturated_fraction",
-    "settling_time_s",
-    "started_settled",
-    "statuses_from_tlog",
-    "truth_from_rows",
-    "window_mask",
-    "write_metrics",
-]
 
 Mode = Literal["lockstep", "realtime"]
 
-METRICS_FILE = "metrics.json"
 RMS_WINDOW_S = 10.0
 """The steady-state window at the end of a run."""
 SATURATION_TOLERANCE_M_S2 = 1e-6
@@ -244,6 +206,16 @@ def saturated_fraction(
         return None
     bound = np.asarray(a_max_m_s2, dtype=np.float64) - SATURATION_TOLERANCE_M_S2
     return float(np.mean(np.any(np.abs(accel_m_s2) >= bound, axis=1)))
+
+
+def input_chatter_m_s2(t_s: FloatArray, accel_m_s2: FloatArray, t_end_s: float) -> float | None:
+    """The applied input's RMS step-to-step change over the last ``RMS_WINDOW_S``:
+    sqrt of the mean, over the window's consecutive pairs of samples and the three
+    axes, of (a_k - a_{k-1})^2 (issue 12). None with fewer than two samples in it."""
+    window = accel_m_s2[window_mask(t_s, t_end_s)]
+    if len(window) < 2:
+        return None
+    return float(np.sqrt(np.mean(np.square(np.diff(window, axis=0)))))
 
 
 def percentiles(values: npt.NDArray[Any]) -> dict[str, float | int | None]:
@@ -397,6 +369,11 @@ def _vehicle_metrics(
             [_round(float(a)) for a in np.max(np.abs(accel), axis=0)] if len(accel) else None
         ),
         "saturated_fraction": _round(saturated_fraction(accel, bounds)),
+        "input_chatter_m_s2": (
+            _round(input_chatter_m_s2(truth.t_s, accel, t_end_s))
+            if truth is not None and t_end_s is not None
+            else None
+        ),
         "a_max_m_s2": [_round(float(a)) for a in bounds[-1]] if len(bounds) else None,
         "a_max_changed": bool(
             np.any(np.abs(bounds - scenario.limits(index).a_max_m_s2) > SATURATION_TOLERANCE_M_S2)
@@ -435,30 +412,3 @@ def _round(value: float | None, digits: int = SIGNIFICANT_DIGITS) -> float | Non
     if value is None or not math.isfinite(value):
         return None
     return float(f"{value:.{digits}g}")
-
-
-def run_metrics(
-    run_dir: Path,
-    scenario: Scenario,
-    mode: Mode,
-    wall_s: float | None = None,
-    command_wall_s: float | None = None,
-) -> dict[str, Any]:
-    """Read every file of ``run_dir`` and compute its metrics."""
-    return compute_metrics(
-        scenario,
-        read_truth(run_dir / TRUTH_FILE),
-        read_statuses(run_dir / TLOG_FILE),
-        read_counters(run_dir / COUNTERS_FILE),
-        read_companion_stats(run_dir, (v.sysid for v in scenario.vehicles)),
-        mode,
-        wall_s,
-        command_wall_s,
-    )
-
-
-def write_metrics(run_dir: Path, metrics: Mapping[str, Any]) -> Path:
-    """``metrics.json`` in ``run_dir``; refuses NaN (JSON has none)."""
-    path = run_dir / METRICS_FILE
-    path.write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8")
-    return path

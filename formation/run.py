@@ -280,8 +280,11 @@ def _results(
     command_wall_s: float | None = None,
 ) -> dict[str, Any] | None:
     """metrics.json and the plots from the run directory, and the summary on the terminal."""
-    from formation.metrics import compute_metrics, format_summary, read_statuses, read_truth
+    from formation.metrics import compute_metrics
+    from formation.metrics_files import write_metrics
     from formation.plots import make_all_plots
+    from formation.run_records import read_statuses, read_truth
+    from formation.summary import format_summary
 
     truth_path = run_dir / "truth.csv"
     if not truth_path.exists():
@@ -303,7 +306,7 @@ def _results(
         wall_s=float(runner.get("wall_s") or 0.0),
         command_wall_s=command_wall_s,
     )
-    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_metrics(run_dir, metrics)
     print(format_summary(metrics), file=terminal)
     print(f"\nrun directory: {run_dir}", file=terminal)
     if plots:

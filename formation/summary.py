@@ -35,6 +35,7 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
         ("max_m", 9),
         ("final_m", 9),
         ("sat_%", 6),
+        ("chatter", 8),
         ("solve_p99_us", 13),
     )
     lines = [header, " ".join(name.rjust(width) for name, width in columns)]
@@ -51,6 +52,7 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
             _fmt(v.get("max_error_m"), ".3f"),
             _fmt(v.get("final_error_m"), ".4f"),
             _fmt(None if saturated is None else 100.0 * saturated, ".1f"),
+            _fmt(v.get("input_chatter_m_s2"), ".3f"),
             _fmt((v.get("solve_time_us") or {}).get("p99"), ".0f"),
         )
         lines.append(" ".join(c.rjust(w) for c, (_, w) in zip(cells, columns, strict=True)))
@@ -60,6 +62,7 @@ def format_summary(metrics: Mapping[str, Any]) -> str:
         f"{_fmt(metrics.get('formation_rms_error_last_10s_m'), '.4f')} m"
         f" (settled: error < {threshold:g} m, strictly)"
     )
+    lines.append("chatter: the applied input's RMS step-to-step change, last 10 s, m/s^2")
     for v in metrics["vehicles"]:
         if v.get("started_settled"):
             lines.append(

@@ -14,8 +14,9 @@ from typing import Any
 import pytest
 
 from formation.inmemory import InMemoryFormation
-from formation.metrics import compute_metrics, statuses_from_tlog, truth_from_rows
+from formation.metrics import compute_metrics
 from formation.run import report as run_report
+from formation.run_records import statuses_from_tlog, truth_from_rows
 from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec
 from mavlink_dialect.generated import formation as mavlink

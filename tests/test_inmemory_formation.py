@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 
 from formation.inmemory import InMemoryFormation
-from formation.metrics import compute_metrics, statuses_from_tlog, truth_from_rows
+from formation.metrics import compute_metrics
+from formation.run_records import statuses_from_tlog, truth_from_rows
 from formation.scenario import load_scenario
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row

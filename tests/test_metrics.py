@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from formation import metrics
+from formation import metrics, metrics_files, run_records, summary
 from formation.config_loading import validate
 from formation.inmemory import InMemoryFormation
 from formation.scenario import Scenario
@@ -144,7 +144,7 @@ def by_sysid(result: dict[str, Any]) -> dict[int, dict[str, Any]]:
 
 def test_a_leader_exactly_on_its_path_has_zero_error(tmp_path: Path) -> None:
     scenario = make_scenario([vehicle(1)])
-    truth = metrics.read_truth(write_truth(tmp_path / TRUTH_FILE, rows(1, on_path(500))))
+    truth = run_records.read_truth(write_truth(tmp_path / TRUTH_FILE, rows(1, on_path(500))))
     leader = by_sysid(compute(scenario, truth))[1]
     assert leader["samples"] == 500
     assert leader["max_error_m"] == pytest.approx(0.0, abs=1e-12)
@@ -156,7 +156,7 @@ def test_a_leader_exactly_on_its_path_has_zero_error(tmp_path: Path) -> None:
 
 def test_a_leader_off_its_path_has_the_distance_as_error() -> None:
     scenario = make_scenario([vehicle(1)])
-    truth = metrics.truth_from_rows(rows(1, on_path(300, shift=(0.0, 3.0, -4.0))))
+    truth = run_records.truth_from_rows(rows(1, on_path(300, shift=(0.0, 3.0, -4.0))))
     leader = by_sysid(compute(scenario, truth))[1]
     assert leader["max_error_m"] == pytest.approx(5.0)
     assert leader["final_error_m"] == pytest.approx(5.0)
@@ -171,7 +171,7 @@ def test_a_follower_offset_by_a_constant_from_its_target_has_that_error() -> Non
     leader = on_path(400, shift=(1.0, 0.0, 0.0))
     miss = np.array([0.6, 0.0, -0.8])
     follower = [np.array(p) + offset + miss for p in leader]
-    truth = metrics.truth_from_rows(rows(1, leader) + rows(2, follower))
+    truth = run_records.truth_from_rows(rows(1, leader) + rows(2, follower))
     result = by_sysid(compute(scenario, truth))
     assert result[1]["final_error_m"] == pytest.approx(1.0)
     assert result[2]["max_error_m"] == pytest.approx(1.0)
@@ -196,7 +196,9 @@ def test_a_three_deep_chain_composes_the_offsets_to_the_leaders_true_position() 
     uav2 = leader + off2 + (10.0, 0.0, 0.0)
     uav3 = leader + np.add(off2, off3) + (0.0, -7.0, 0.0)
     uav4 = leader + np.add(np.add(off2, off3), off4)
-    truth = metrics.truth_from_rows(rows(1, leader) + rows(2, uav2) + rows(3, uav3) + rows(4, uav4))
+    truth = run_records.truth_from_rows(
+        rows(1, leader) + rows(2, uav2) + rows(3, uav3) + rows(4, uav4)
+    )
     result = by_sysid(compute(scenario, truth))
     assert result[4]["reference_chain"] == [4, 3, 2, 1]
     assert result[4]["max_error_m"] == pytest.approx(0.0, abs=1e-9)
@@ -211,7 +213,7 @@ def test_follower_samples_are_matched_to_the_leaders_by_time() -> None:
     scenario = make_scenario([vehicle(1), vehicle(2, reference=1, offset=offset)])
     leader = on_path(100)
     follower = [np.add(p, offset) for p in leader]
-    truth = metrics.truth_from_rows(rows(1, leader[:99]) + rows(2, follower))
+    truth = run_records.truth_from_rows(rows(1, leader[:99]) + rows(2, follower))
     errors = metrics.position_errors(scenario, truth)
     assert len(errors[2].t_s) == 99
     assert np.max(errors[2].error_m) == pytest.approx(0.0, abs=1e-12)
@@ -219,7 +221,7 @@ def test_follower_samples_are_matched_to_the_leaders_by_time() -> None:
 
 def test_a_uav_without_truth_has_undefined_metrics() -> None:
     scenario = make_scenario([vehicle(1), vehicle(2, reference=1)])
-    truth = metrics.truth_from_rows(rows(1, on_path(50)))
+    truth = run_records.truth_from_rows(rows(1, on_path(50)))
     result = compute(scenario, truth)
     follower = by_sysid(result)[2]
     assert follower["samples"] == 0
@@ -279,7 +281,7 @@ def test_rms_of_the_last_10_s_per_uav_and_pooled_over_followers() -> None:
     # Big errors before the window, constant ones inside it.
     miss2 = np.where(late[:, None], [0.1, 0.0, 0.0], [3.0, 0.0, 0.0])
     miss3 = np.where(late[:, None], [0.0, 0.2, 0.0], [0.0, 4.0, 0.0])
-    truth = metrics.truth_from_rows(
+    truth = run_records.truth_from_rows(
         rows(1, leader) + rows(2, leader + off2 + miss2) + rows(3, leader + off3 + miss3)
     )
     result = compute(scenario, truth)
@@ -309,7 +311,7 @@ def test_saturated_fraction_and_peak_inputs_per_axis() -> None:
         (0.0, 0.0, 0.0),
     ]
     positions = on_path(4)
-    truth = metrics.truth_from_rows(rows(1, positions, accel_1) + rows(2, positions, accel_2))
+    truth = run_records.truth_from_rows(rows(1, positions, accel_1) + rows(2, positions, accel_2))
     result = by_sysid(compute(scenario, truth))
     assert result[1]["saturated_fraction"] == pytest.approx(0.5)
     assert result[2]["saturated_fraction"] == pytest.approx(0.25)
@@ -322,7 +324,7 @@ def test_saturated_fraction_and_peak_inputs_per_axis() -> None:
 
 def test_counters_give_setpoints_and_late_or_missed_steps_by_mode() -> None:
     scenario = make_scenario([vehicle(1)])
-    truth = metrics.truth_from_rows(rows(1, on_path(200)))
+    truth = run_records.truth_from_rows(rows(1, on_path(200)))
     counters = {
         "steps": 200,
         "plant": {"lockstep_missed_steps": 3},
@@ -353,9 +355,9 @@ def test_solve_time_percentiles_and_states_come_from_the_statuses(tmp_path: Path
         for k in range(100)
     )
     (tmp_path / TLOG_FILE).write_bytes(tlog)
-    statuses = metrics.read_statuses(tmp_path / TLOG_FILE)
+    statuses = run_records.read_statuses(tmp_path / TLOG_FILE)
     scenario = make_scenario([vehicle(1), vehicle(2, reference=1)])
-    truth = metrics.truth_from_rows(rows(1, on_path(100)) + rows(2, on_path(100)))
+    truth = run_records.truth_from_rows(rows(1, on_path(100)) + rows(2, on_path(100)))
     result = by_sysid(compute(scenario, truth, statuses=dict(statuses)))
     assert result[1]["solve_time_us"] == {"count": 100, "p50": 50.5, "p99": 99.01, "max": 100}
     assert result[1]["status_samples"] == 100
@@ -365,7 +367,7 @@ def test_solve_time_percentiles_and_states_come_from_the_statuses(tmp_path: Path
 
 def test_companion_latency_figures_are_passed_through() -> None:
     scenario = make_scenario([vehicle(1)])
-    truth = metrics.truth_from_rows(rows(1, on_path(10)))
+    truth = run_records.truth_from_rows(rows(1, on_path(10)))
     latency = {"count": 10, "p50": 120.0, "p99": 300.0, "max": 310}
     result = metrics.compute_metrics(
         scenario, truth, {}, {}, {1: {"camera_to_setpoint_us": latency}}, "realtime", 1.0
@@ -377,7 +379,7 @@ def test_the_required_keys_are_there_and_nan_becomes_null() -> None:
     scenario = make_scenario([vehicle(1), vehicle(2, reference=1)])
     follower = on_path(50)
     follower[-1] = [math.nan, 0.0, 0.0]  # a diverged state
-    truth = metrics.truth_from_rows(rows(1, on_path(50)) + rows(2, follower))
+    truth = run_records.truth_from_rows(rows(1, on_path(50)) + rows(2, follower))
     result = compute(scenario, truth)
     top = {
         "scenario",
@@ -418,7 +420,7 @@ def test_the_required_keys_are_there_and_nan_becomes_null() -> None:
 
 def test_numbers_are_rounded_to_six_significant_digits() -> None:
     scenario = make_scenario([vehicle(1)])
-    truth = metrics.truth_from_rows(rows(1, on_path(10, shift=(1.0 / 3.0, 0.0, 0.0))))
+    truth = run_records.truth_from_rows(rows(1, on_path(10, shift=(1.0 / 3.0, 0.0, 0.0))))
     leader = by_sysid(compute(scenario, truth))[1]
     assert leader["final_error_m"] == 0.333333
 
@@ -428,7 +430,7 @@ def test_numbers_are_rounded_to_six_significant_digits() -> None:
 
 def test_truth_csv_round_trips_the_plants_rows(tmp_path: Path) -> None:
     original = rows(7, on_path(20), [(0.1 * k, -0.2, 0.3) for k in range(20)])
-    truth = metrics.read_truth(write_truth(tmp_path / TRUTH_FILE, original))
+    truth = run_records.read_truth(write_truth(tmp_path / TRUTH_FILE, original))
     v = truth.vehicles[7]
     assert truth.truncated_rows == 0
     assert v.samples == 20
@@ -443,7 +445,7 @@ def test_a_cut_last_truth_line_is_dropped_and_counted(tmp_path: Path) -> None:
     path = write_truth(tmp_path / TRUTH_FILE, rows(1, on_path(10)))
     text = path.read_text()
     path.write_text(text[:-7])  # the crash cut the last float short
-    truth = metrics.read_truth(path)
+    truth = run_records.read_truth(path)
     assert truth.truncated_rows == 1
     assert truth.vehicles[1].samples == 9
 
@@ -454,10 +456,10 @@ def test_a_malformed_truth_file_names_the_problem(tmp_path: Path) -> None:
     lines[3] = lines[3].replace("OFFBOARD,1", "OFFBOARD")
     path.write_text("\n".join(lines))
     with pytest.raises(ValueError, match=r"truth.csv:4: 12 fields"):
-        metrics.read_truth(path)
+        run_records.read_truth(path)
     path.write_text("t,sysid\n")
     with pytest.raises(ValueError, match="header"):
-        metrics.read_truth(path)
+        run_records.read_truth(path)
 
 
 def test_statuses_are_split_by_uav_and_other_frames_are_skipped(tmp_path: Path) -> None:
@@ -473,7 +475,7 @@ def test_statuses_are_split_by_uav_and_other_frames_are_skipped(tmp_path: Path) 
         if k % 2 == 0:
             records.append(stamped(t, status_frame(companions[2], t, solve_time_us=7)))
     (tmp_path / TLOG_FILE).write_bytes(b"".join(records))
-    statuses = metrics.read_statuses(tmp_path / TLOG_FILE)
+    statuses = run_records.read_statuses(tmp_path / TLOG_FILE)
     assert sorted(statuses) == [1, 2]
     assert statuses[1].samples == 10
     assert statuses[2].samples == 5
@@ -500,7 +502,7 @@ def test_a_truncated_tlog_tail_is_ignored_and_counted(tmp_path: Path, keep: int)
     whole = b"".join(stamped(k * DT, status_frame(codec, k * DT)) for k in range(5))
     tail = stamped(0.05, status_frame(codec, 0.05))[:keep]  # inside the stamp or the frame
     (tmp_path / TLOG_FILE).write_bytes(whole + tail)
-    statuses = metrics.read_statuses(tmp_path / TLOG_FILE)
+    statuses = run_records.read_statuses(tmp_path / TLOG_FILE)
     assert statuses[3].samples == 5
     assert statuses.truncated_tail_bytes == keep
     assert statuses.unparsed_bytes == 0
@@ -510,7 +512,7 @@ def test_a_truncated_tlog_tail_is_ignored_and_counted(tmp_path: Path, keep: int)
 def test_bytes_that_are_not_a_frame_end_the_tlog_and_are_counted() -> None:
     codec = MavCodec(3, COMPANION_COMPONENT_ID)
     whole = stamped(0.0, status_frame(codec, 0.0))
-    statuses = metrics.statuses_from_tlog(whole + STAMP.pack(10) + b"\x00garbage-bytes")
+    statuses = run_records.statuses_from_tlog(whole + STAMP.pack(10) + b"\x00garbage-bytes")
     assert statuses[3].samples == 1
     assert statuses.unparsed_bytes == 8 + 14
 
@@ -520,22 +522,22 @@ def test_a_corrupted_status_frame_is_counted_not_decoded() -> None:
     good = stamped(0.0, status_frame(codec, 0.0))
     bad = bytearray(stamped(0.01, status_frame(codec, 0.01)))
     bad[20] ^= 0xFF  # inside the payload: the CRC no longer matches
-    statuses = metrics.statuses_from_tlog(good + bytes(bad))
+    statuses = run_records.statuses_from_tlog(good + bytes(bad))
     assert statuses[3].samples == 1
     assert statuses.decode_errors == 1
 
 
 def test_a_missing_tlog_gives_no_statuses(tmp_path: Path) -> None:
-    statuses = metrics.read_statuses(tmp_path / TLOG_FILE)
+    statuses = run_records.read_statuses(tmp_path / TLOG_FILE)
     assert len(statuses) == 0
 
 
 def test_summary_has_a_header_and_a_row_per_uav() -> None:
     scenario = make_scenario([vehicle(1), vehicle(2, reference=1)])
     follower = on_path(100, shift=(0.0, 0.0, 3.0))  # far from its slot: never settles
-    truth = metrics.truth_from_rows(rows(1, on_path(100)) + rows(2, follower))
+    truth = run_records.truth_from_rows(rows(1, on_path(100)) + rows(2, follower))
     counters = {"plant": {"lockstep_missed_steps": 2}}
-    text = metrics.format_summary(compute(scenario, truth, counters=counters, wall_s=0.25))
+    text = summary.format_summary(compute(scenario, truth, counters=counters, wall_s=0.25))
     lines = text.splitlines()
     assert lines[0].startswith("case1")
     assert "mode=lockstep" in lines[0]
@@ -577,7 +579,7 @@ def test_a_real_case1_run_settles_and_every_uav_is_accounted_for(
     case1_run: tuple[Scenario, Path],
 ) -> None:
     scenario, run_dir = case1_run
-    result = metrics.run_metrics(run_dir, scenario, "lockstep", wall_s=2.0)
+    result = metrics_files.run_metrics(run_dir, scenario, "lockstep", wall_s=2.0)
     vehicles = by_sysid(result)
     assert sorted(vehicles) == [1, 2, 3, 4]
     assert result["steps"] == 800
@@ -597,18 +599,18 @@ def test_a_real_case1_run_settles_and_every_uav_is_accounted_for(
         assert 0.0 <= v["saturated_fraction"] < 1.0
     # The applied input's peak is the commanded one's (read from another file), and the
     # commands, before the plant's clip, stay within the companions' saturation.
-    statuses = metrics.read_statuses(run_dir / TLOG_FILE)
+    statuses = run_records.read_statuses(run_dir / TLOG_FILE)
     for sysid, v in vehicles.items():
         peak = np.max(np.abs(statuses[sysid].accel_cmd_m_s2), axis=0)
         assert v["max_abs_accel_m_s2"] == pytest.approx(peak, rel=1e-5)  # 6 digits
     assert_inputs_as_commanded(
         scenario,
-        metrics.read_truth(run_dir / TRUTH_FILE),
+        run_records.read_truth(run_dir / TRUTH_FILE),
         statuses,
-        metrics.read_counters(run_dir / COUNTERS_FILE),
+        run_records.read_counters(run_dir / COUNTERS_FILE),
     )
     assert result["formation_rms_error_last_10s_m"] is not None
-    path = metrics.write_metrics(run_dir, result)
+    path = metrics_files.write_metrics(run_dir, result)
     assert json.loads(path.read_text()) == result
 
 
@@ -617,9 +619,22 @@ def test_a_real_tlog_cut_mid_record_loses_only_its_last_record(
 ) -> None:
     _, run_dir = case1_run
     data = (run_dir / TLOG_FILE).read_bytes()
-    complete = metrics.statuses_from_tlog(data)
-    cut = metrics.statuses_from_tlog(data[:-5])
+    complete = run_records.statuses_from_tlog(data)
+    cut = run_records.statuses_from_tlog(data[:-5])
     assert cut.truncated_tail_bytes > 0
     assert cut.frames == complete.frames - 1
     lost = sum(complete[s].samples - cut[s].samples for s in complete)
     assert lost in (0, 1)
+
+
+def test_input_chatter_is_the_rms_step_to_step_change_over_the_last_10_s() -> None:
+    t = np.arange(0, 3000) * 0.01  # 30 s
+    accel = np.zeros((3000, 3))
+    accel[:, 0] = np.where(np.arange(3000) % 2 == 0, 1.0, -1.0)  # +-1 every step on x
+    accel[t < 15.0, 1] = 5.0  # a jump before the window (from 19.99 s) does not count
+    # each pair in the window changes x by 2 and nothing else: sqrt(4 / 3)
+    assert metrics.input_chatter_m_s2(t, accel, t_end_s=float(t[-1])) == pytest.approx(
+        math.sqrt(4.0 / 3.0)
+    )
+    assert metrics.input_chatter_m_s2(t, np.ones((3000, 3)), float(t[-1])) == 0.0
+    assert metrics.input_chatter_m_s2(t[:1], accel[:1], float(t[0])) is None

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from formation import metrics
+from formation import metrics, run_records, summary
 from formation.config_loading import load_mapping, validate
 from formation.run_records import BoundValue, statuses_from_tlog
 from formation.scenario import Scenario
@@ -88,7 +88,7 @@ def test_an_error_exactly_at_the_threshold_is_outside_the_band() -> None:
 def test_a_uav_that_started_inside_the_band_is_flagged_and_one_at_its_edge_is_not() -> None:
     sc = scenario(followers=3)
     lead = leader(4)
-    truth = metrics.truth_from_rows(
+    truth = run_records.truth_from_rows(
         rows(1, lead)
         + rows(2, follower(lead, [0.25, 0.25, 0.125, 0.0]))  # inside from the start
         + rows(3, follower(lead, [0.5, 0.25, 0.125, 0.0]))  # on the edge, then inside
@@ -109,12 +109,12 @@ def test_a_uav_that_started_inside_the_band_is_flagged_and_one_at_its_edge_is_no
 def test_the_summary_says_which_uav_started_inside_the_band() -> None:
     sc = scenario(followers=2)
     lead = leader(4)
-    truth = metrics.truth_from_rows(
+    truth = run_records.truth_from_rows(
         rows(1, lead)
         + rows(2, follower(lead, [0.25, 0.25, 0.125, 0.0]))
         + rows(3, follower(lead, [0.5, 0.25, 0.125, 0.0]))
     )
-    lines = metrics.format_summary(compute(sc, truth, wall_s=1.0)).splitlines()
+    lines = summary.format_summary(compute(sc, truth, wall_s=1.0)).splitlines()
     notes = [line for line in lines if "inside the band" in line]
     assert len(notes) == 1
     assert notes[0].startswith("UAV 2:")
@@ -136,7 +136,7 @@ def test_a_param_set_bound_counts_from_its_time_on() -> None:
     sc = scenario()
     lead = leader(4)
     accel = [(3.0, 0.0, 0.0)] * 4  # well inside the scenario's 5 m/s^2
-    truth = metrics.truth_from_rows(
+    truth = run_records.truth_from_rows(
         rows(1, lead, accel) + rows(2, follower(lead, [0.0] * 4), accel)
     )
     tlog = b"".join(
@@ -180,18 +180,18 @@ def test_bounds_in_force_replace_one_axis_from_each_value_on() -> None:
 def test_the_flights_and_the_commands_wall_time_are_both_reported() -> None:
     sc = scenario()
     lead = leader(200)  # 2 s simulated
-    truth = metrics.truth_from_rows(rows(1, lead) + rows(2, follower(lead, [0.0] * 200)))
+    truth = run_records.truth_from_rows(rows(1, lead) + rows(2, follower(lead, [0.0] * 200)))
     result = compute(sc, truth, wall_s=0.5, command_wall_s=8.0)
     assert result["wall_s"] == 0.5
     assert result["real_time_factor"] == pytest.approx(4.0)
     assert result["command_wall_s"] == 8.0
     assert result["command_real_time_factor"] == pytest.approx(0.25)
-    header = metrics.format_summary(result).splitlines()[0]
+    header = summary.format_summary(result).splitlines()[0]
     assert "flight wall=0.50 s" in header
     assert "real-time factor=4.0" in header
     assert "command wall=8.00 s (0.2x real time)" in header
     untimed = compute(sc, truth, wall_s=0.5)
     assert untimed["command_wall_s"] is None
     assert untimed["command_real_time_factor"] is None
-    assert "command wall" not in metrics.format_summary(untimed)
+    assert "command wall" not in summary.format_summary(untimed)
     assert not math.isnan(untimed["real_time_factor"])

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from matplotlib import colors, image
 
-from formation import metrics, plots
+from formation import metrics, plots, run_records
 from formation.config_loading import validate
 from formation.inmemory import InMemoryFormation
 from formation.scenario import Scenario
@@ -107,8 +107,8 @@ def test_all_figures_of_a_real_run_are_written_as_pngs_and_closed(
     from matplotlib import pyplot
 
     scenario, run_dir = case1_run
-    truth = metrics.read_truth(run_dir / TRUTH_FILE)
-    statuses = metrics.read_statuses(run_dir / TLOG_FILE)
+    truth = run_records.read_truth(run_dir / TRUTH_FILE)
+    statuses = run_records.read_statuses(run_dir / TLOG_FILE)
     assert len(statuses) == 4
     open_before = pyplot.get_fignums()
     paths = plots.make_all_plots(run_dir, scenario, truth, statuses)
@@ -130,7 +130,7 @@ def hand_built_run(steps: int = 300) -> tuple[Scenario, metrics.Truth]:
             dx += 0.2 * i  # a different, constant error per UAV
             a = (5.0 * math.sin(t + i), 0.5 * i, -5.0 * math.cos(t + i))
             rows.append((t, v.sysid, x + dx, y + dy, z + dz, 1.0, 0.0, 0.0, *a, "OFFBOARD", 1))
-    return scenario, metrics.truth_from_rows(rows)
+    return scenario, run_records.truth_from_rows(rows)
 
 
 def test_a_run_without_any_status_still_gets_every_figure(tmp_path: Path) -> None:
@@ -150,7 +150,7 @@ def test_zero_solve_times_do_not_break_the_log_axis(
 ) -> None:
     """A core without a solve clock reports 0 us, which has no logarithm."""
     scenario, run_dir = case1_run
-    statuses = metrics.read_statuses(run_dir / TLOG_FILE)
+    statuses = run_records.read_statuses(run_dir / TLOG_FILE)
     zeroed = {
         s: metrics.StatusSeries(
             **{**vars_of(series), "solve_time_us": np.zeros(series.samples, dtype=np.int64)}
@@ -170,8 +170,8 @@ def test_eight_uavs_of_case3_are_plotted(tmp_path: Path) -> None:
     scenario = scenario_of("case3", duration_s=0.5)
     formation = InMemoryFormation.from_scenario(scenario)
     formation.run()
-    truth = metrics.truth_from_rows(formation.plant.truth_rows)
-    statuses = metrics.statuses_from_tlog(b"".join(formation.plant.tlog))
+    truth = run_records.truth_from_rows(formation.plant.truth_rows)
+    statuses = run_records.statuses_from_tlog(b"".join(formation.plant.tlog))
     assert len(statuses) == 8
     paths = plots.make_all_plots(tmp_path / "nested" / "run", scenario, truth, statuses)
     for path in paths:
