@@ -353,29 +353,12 @@ def step_leader(
     own_chi_rad: float,
     own_gamma_rad: float,
     periods: int = 1,
+    point: PathPoint | None = None,
 ) -> ControlOutput:
-    """Leader mode: the reference is the desired path and its exact derivative, no offset."""
-    return step_leader_at(
-        controller,
-        path.at(time_s),
-        own_pos_ned_m,
-        own_speed_m_s,
-        own_chi_rad,
-        own_gamma_rad,
-        periods,
-    )
-
-
-def step_leader_at(
-    controller: FormationController,
-    point: PathPoint,
-    own_pos_ned_m: Vec3,
-    own_speed_m_s: float,
-    own_chi_rad: float,
-    own_gamma_rad: float,
-    periods: int = 1,
-) -> ControlOutput:
-    """``step_leader`` with the path already evaluated at the step's time (``point``)."""
+    """Leader mode: the reference is the desired path and its exact derivative, no offset.
+    ``point``: the path at ``time_s``, for a caller that has already evaluated it."""
+    if point is None:
+        point = path.at(time_s)
     return controller.step(
         own_pos_ned_m,
         own_speed_m_s,

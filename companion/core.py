@@ -46,7 +46,7 @@ from companion.controller import (
     ControlOutput,
     FormationController,
     level_flight_accel,
-    step_leader_at,
+    step_leader,
 )
 from companion.differentiator import DifferentiatorForm
 from companion.engagement import Engagement
@@ -419,7 +419,9 @@ class CompanionCore:
         if self.path is not None:
             path_time_s = self._path_time_s(time_s)
             point = self.path.at(path_time_s)
-            output = step_leader_at(self.controller, point, *_own(own), periods)
+            output = step_leader(
+                self.controller, self.path, path_time_s, *_own(own), periods, point=point
+            )
             ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
             desired_pos = ref_pos
         elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
