@@ -170,7 +170,7 @@ def decode_accel_setpoint(msg: MavMessage) -> AccelSetpoint | SetpointRefusal:
         return SetpointRefusal.UNSUPPORTED_MASK
     if msg.coordinate_frame not in SUPPORTED_FRAMES:
         return SetpointRefusal.UNSUPPORTED_FRAME
-    accel = (float(msg.afx), float(msg.afy), float(msg.afz))
-    if not all(math.isfinite(a) for a in accel):
+    a_x, a_y, a_z = float(msg.afx), float(msg.afy), float(msg.afz)
+    if not (math.isfinite(a_x) and math.isfinite(a_y) and math.isfinite(a_z)):
         return SetpointRefusal.NOT_FINITE
-    return AccelSetpoint(int(msg.time_boot_ms), int(msg.coordinate_frame), accel)
+    return AccelSetpoint(int(msg.time_boot_ms), int(msg.coordinate_frame), (a_x, a_y, a_z))
