@@ -58,12 +58,12 @@ ArduPilot (``MAV_AUTOPILOT_ARDUPILOTMEGA``) shows custom_mode 15.
 from __future__ import annotations
 
 import math
-from collections import Counter, deque
-from dataclasses import dataclass, field
+from collections import deque
 
 from companion.config import CompanionConfig
 from companion.engagement import ModeTarget
 from companion.outputs import OutputStep
+from companion.outputs.pacing import PacedTarget
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.modes import PlaneMode
@@ -87,7 +87,6 @@ assert mavlink.MAV_CMD_GUIDED_CHANGE_ALTITUDE == MAV_CMD_GUIDED_CHANGE_ALTITUDE
 SPEED_TYPE_AIRSPEED = 0
 ACK_TIMEOUT_S = 1.0
 """A command not acknowledged within this (vehicle time) is counted and sent again."""
-_PERIOD_TOLERANCE_S = 1e-6
 
 
 def _guided(heartbeat: MavMessage) -> bool:
@@ -140,31 +139,18 @@ def _result_name(result: int) -> str:
     return name.removeprefix("MAV_RESULT_").lower()
 
 
-@dataclass
-class CommandChannel:
+class CommandChannel(PacedTarget):
     """One GUIDED_CHANGE_* command: when to send it again and how it was answered."""
 
-    command: int
-    deadband: float
-    period_s: float
-    last_value: float | None = None
-    """The last target sent and not to be repeated (None: send the next one)."""
-    last_sent_s: float | None = None
-    unanswered_s: deque[float] = field(default_factory=deque)
-    """Send times of the commands still waiting for their COMMAND_ACK, oldest first."""
-    results: Counter[str] = field(default_factory=Counter)
-
-    def due(self, value: float, now_s: float) -> bool:
-        last = self.last_sent_s
-        if last is not None and now_s - last < self.period_s - _PERIOD_TOLERANCE_S:
-            return False
-        return self.last_value is None or abs(value - self.last_value) > self.deadband
+    def __init__(self, command: int, deadband: float, period_s: float) -> None:
+        super().__init__(deadband, period_s)
+        self.command = command
+        self.unanswered_s: deque[float] = deque()
+        """Send times of the commands still waiting for their COMMAND_ACK, oldest first."""
 
     def sent(self, value: float, now_s: float) -> None:
-        self.last_value = value
-        self.last_sent_s = now_s
+        super().sent(value, now_s)
         self.unanswered_s.append(now_s)
-        self.results["sent"] += 1
 
     def expire(self, now_s: float) -> None:
         while self.unanswered_s and now_s - self.unanswered_s[0] > ACK_TIMEOUT_S:

@@ -78,11 +78,11 @@ calibrated airspeed.
 from __future__ import annotations
 
 import math
-from collections import Counter
 
 from companion.config import CompanionConfig
 from companion.engagement import PX4_OFFBOARD
 from companion.outputs import OutputStep, Vec3
+from companion.outputs.pacing import PacedTarget
 from mavlink_dialect.codec import MavCodec, MavMessage
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID
@@ -94,7 +94,6 @@ assert TYPE_MASK_POSITION_VELOCITY_ACCEL == 3072
 TRIM_PARAM = "FW_AIRSPD_TRIM"
 ECHO_TOLERANCE_M_S = 1e-3
 """A PARAM_VALUE within this of the value written echoes it (float32 on the wire)."""
-_PERIOD_TOLERANCE_S = 1e-6
 
 
 def predicted_setpoint(
@@ -110,29 +109,13 @@ def predicted_setpoint(
     )
 
 
-class TrimChannel:
+class TrimChannel(PacedTarget):
     """FW_AIRSPD_TRIM writes: when to write again, and the echoes heard."""
 
     def __init__(self, deadband_m_s: float, period_s: float) -> None:
-        self.deadband_m_s = deadband_m_s
-        self.period_s = period_s
-        self.last_value: float | None = None
-        """The last trim written (None: write the next one)."""
-        self.last_sent_s: float | None = None
-        self.results: Counter[str] = Counter()
+        super().__init__(deadband_m_s, period_s)
         self.in_force_m_s: float | None = None
         """The value of the latest FW_AIRSPD_TRIM PARAM_VALUE."""
-
-    def due(self, value: float, now_s: float) -> bool:
-        last = self.last_sent_s
-        if last is not None and now_s - last < self.period_s - _PERIOD_TOLERANCE_S:
-            return False
-        return self.last_value is None or abs(value - self.last_value) > self.deadband_m_s
-
-    def sent(self, value: float, now_s: float) -> None:
-        self.last_value = value
-        self.last_sent_s = now_s
-        self.results["sent"] += 1
 
     def on_value(self, value: float) -> None:
         self.in_force_m_s = value
