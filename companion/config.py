@@ -88,12 +88,25 @@ class ControllerConfig(Model):
     outer: OuterLoopConfig = Field(default_factory=OuterLoopConfig)
     inner: InnerLoopConfig = Field(default_factory=InnerLoopConfig)
     differentiator: DifferentiatorConfig = Field(default_factory=DifferentiatorConfig)
+    feedforward: Literal["none", "acceleration"] = "none"
+    """``none``: the inner references' derivatives come from the Eq. (11) differentiators
+    (the paper); ``acceleration``: from the chain rule through Eq. (33) with the
+    reference's acceleration (the path's, or the estimator's), the differentiators
+    unused (``companion/controller.py``). Followers need ``estimator.process_model:
+    constant_acceleration``."""
 
 
 class EstimatorConfig(Model):
-    process_model: Literal["constant_velocity"] = "constant_velocity"
+    process_model: Literal["constant_velocity", "constant_acceleration"] = "constant_velocity"
+    """``constant_velocity``: Eqs. (4)/(6), 6 states; ``constant_acceleration``: 9 states,
+    the reference's acceleration estimated too (``companion/process_models.py``)."""
     accel_sigma_m_s2: float = Field(default=2.0, gt=0)
-    """White-acceleration process noise of the reference's motion."""
+    """White-acceleration process noise of the reference's motion (constant velocity)."""
+    jerk_sigma_m_s3: float = Field(default=20.0, gt=0)
+    """White-jerk process noise of the reference's motion (constant acceleration)."""
+    initial_accel_sigma_m_s2: float = Field(default=2.0, gt=0)
+    """1-sigma of the reference's acceleration when the filter starts from one detection
+    (constant acceleration; its mean is zero)."""
     initial_velocity_sigma_m_s: float = Field(default=3.0, gt=0)
     """1-sigma of the reference's velocity when the filter starts from one detection."""
     gate_nis: float = Field(default=16.27, gt=0)
@@ -262,6 +275,8 @@ class CompanionConfig(Model):
 
     @model_validator(mode="after")
     def _role(self) -> CompanionConfig:
+        if self.role == "follower":
+            check_feedforward(self.controller, self.estimator)
         if self.role == "leader" and self.path is None:
             raise ValueError("a leader needs a path")
         if self.role == "follower" and self.reference_sysid is None:
@@ -272,3 +287,14 @@ class CompanionConfig(Model):
             # A default origin would put a real vehicle thousands of km from it.
             raise ValueError("own_state_source global needs home: the formation frame's origin")
         return self
+
+
+def check_feedforward(controller: ControllerConfig, estimator: EstimatorConfig) -> None:
+    """A follower's acceleration feed-forward needs an estimator that estimates one."""
+    if controller.feedforward == "acceleration" and estimator.process_model != (
+        "constant_acceleration"
+    ):
+        raise ValueError(
+            "controller.feedforward: acceleration needs estimator.process_model: "
+            "constant_acceleration (the constant-velocity model estimates no acceleration)"
+        )

@@ -11,7 +11,22 @@ Where u has no direction (``|u|`` or its horizontal part ~0) the previous
 chi_d / gamma_d is held; before any direction was seen, the UAV's own angles
 are used, so the surface starts at zero rather than at an arbitrary angle.
 Their time derivatives come from three Eq. (11) differentiators, chi_d's in
-angle mode.
+angle mode -- or, with the acceleration feed-forward, from the chain rule.
+
+Acceleration feed-forward (``Feedforward.ACCELERATION``, issue 12): the
+reference's acceleration enters the inner references' derivatives, not the
+outer loop's reference. Differentiating Eq. (33),
+``u_dot = a_ref - a rho sech^2(rho e) (v_own - v_ref)`` per axis (``e_dot =
+v_own - v_ref``, the own velocity from the own state), and
+``(v_d, chi_d, gamma_d)_dot`` follow from u_dot through the Jacobian of the
+map above (:func:`reference_rates`). This replaces the differentiators: they
+see v_ref inside u, so their output already holds a_ref (late and noisy);
+adding a_ref on top of them would count it twice. The chain rule has neither
+the differentiators' lag nor their gain of up to ``sqrt(2) R`` on the noise of
+the estimated v_ref; what it costs is the estimated acceleration's own noise.
+u itself stays Eq. (33): with the exact derivative fed forward the inner loop
+tracks u without a steady lag, so a velocity lead ``v_ref + T a_ref`` in the
+outer loop would only add noise.
 
 Inner loop, Eqs. (35)-(38), with the index convention of Eqs. (36)-(38)
 (Eq. 43 pairs k2 with s_chi instead; the input equations win): index 1 with
@@ -33,6 +48,7 @@ every UAV.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -50,6 +66,15 @@ Flags3 = tuple[bool, bool, bool]
 
 # Below this speed (m/s) a vector has no usable direction.
 _NO_DIRECTION_M_S = 1e-9
+
+
+class Feedforward(enum.Enum):
+    """Where the inner references' derivatives come from."""
+
+    NONE = "none"
+    """The Eq. (11) differentiators (the paper)."""
+    ACCELERATION = "acceleration"
+    """The chain rule through Eq. (33) with the reference's acceleration."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,6 +111,8 @@ class ControllerGains:
     """False: differentiators start at zero as the paper says."""
     boundary_layer: Vec3 | None = None
     """None: the paper's sign(); else widths phi for (s_v m/s, s_gamma rad, s_chi rad)."""
+    feedforward: Feedforward = Feedforward.NONE
+    """Differentiators (the paper) or the reference's acceleration, chain-ruled."""
 
     def __post_init__(self) -> None:
         for name in ("a_m_s", "rho_per_m", "k_per_s", "tau", "b", "rho_inner"):
@@ -135,11 +162,11 @@ class ControlOutput(NamedTuple):
     gamma_d_rad: float
     """Inner reference flight-path angle, rad, positive climbing."""
     v_d_dot_m_s2: float
-    """Differentiator estimate of dv_d/dt, m/s^2."""
+    """Estimate of dv_d/dt (differentiator or feed-forward), m/s^2."""
     chi_d_dot_rad_s: float
-    """Differentiator estimate of dchi_d/dt, rad/s."""
+    """Estimate of dchi_d/dt (differentiator or feed-forward), rad/s."""
     gamma_d_dot_rad_s: float
-    """Differentiator estimate of dgamma_d/dt, rad/s."""
+    """Estimate of dgamma_d/dt (differentiator or feed-forward), rad/s."""
     s_v_m_s: float
     """Sliding surface v - v_d, m/s."""
     s_chi_rad: float
@@ -184,6 +211,50 @@ def inner_references(
     chi_d = math.atan2(u2, u1) if horizontal > _NO_DIRECTION_M_S else held_chi_rad
     gamma_d = -math.atan2(u3, horizontal) if v_d > _NO_DIRECTION_M_S else held_gamma_rad
     return v_d, chi_d, gamma_d
+
+
+def outer_loop_u_dot(
+    error_ned_m: Vec3,
+    own_vel_ned_m_s: Vec3,
+    ref_vel_ned_m_s: Vec3,
+    ref_accel_ned_m_s2: Vec3,
+    a_m_s: Vec3,
+    rho_per_m: Vec3,
+) -> Vec3:
+    """The time derivative of Eq. (33)'s u:
+    ``a_ref - a rho (1 - tanh^2(rho e)) (v_own - v_ref)`` per axis, m/s^2."""
+    tanh = math.tanh
+    out = []
+    for e, v, vr, ar, a, rho in zip(
+        error_ned_m,
+        own_vel_ned_m_s,
+        ref_vel_ned_m_s,
+        ref_accel_ned_m_s2,
+        a_m_s,
+        rho_per_m,
+        strict=True,
+    ):
+        t = tanh(rho * e)
+        out.append(ar - a * rho * (1.0 - t * t) * (v - vr))
+    return out[0], out[1], out[2]
+
+
+def reference_rates(u_ned_m_s: Vec3, u_dot_ned_m_s2: Vec3) -> tuple[float, float, float]:
+    """``(v_d_dot, chi_d_dot, gamma_d_dot)`` of :func:`inner_references` for a u moving
+    at u_dot: ``u . u_dot / |u|``, ``(u1 u2_dot - u2 u1_dot) / h^2`` and
+    ``-(h u3_dot - u3 h_dot) / |u|^2`` with ``h = hypot(u1, u2)``; 0 for an angle held
+    where u has no direction."""
+    u1, u2, u3 = u_ned_m_s
+    d1, d2, d3 = u_dot_ned_m_s2
+    h = math.hypot(u1, u2)
+    v = math.hypot(h, u3)
+    if v <= _NO_DIRECTION_M_S:
+        return 0.0, 0.0, 0.0
+    v_dot = (u1 * d1 + u2 * d2 + u3 * d3) / v
+    if h <= _NO_DIRECTION_M_S:
+        return v_dot, 0.0, 0.0
+    h_dot = (u1 * d1 + u2 * d2) / h
+    return v_dot, (u1 * d2 - u2 * d1) / (h * h), -(h * d3 - u3 * h_dot) / (v * v)
 
 
 def switching(s: float, phi: float | None) -> float:
@@ -242,6 +313,7 @@ class FormationController:
 
     __slots__ = (
         "_chi_diff",
+        "_feedforward",
         "_gains",
         "_gamma_diff",
         "_held_chi_rad",
@@ -252,6 +324,7 @@ class FormationController:
 
     def __init__(self, gains: ControllerGains) -> None:
         self._gains = gains
+        self._feedforward = gains.feedforward is Feedforward.ACCELERATION
         params = gains.differentiator_params()
         self._speed_diff = SecondOrderDifferentiator(params)
         self._gamma_diff = SecondOrderDifferentiator(params)
@@ -285,10 +358,12 @@ class FormationController:
         ref_vel_ned_m_s: Vec3,
         offset_ned_m: Vec3,
         periods: int = 1,
+        ref_accel_ned_m_s2: Vec3 | None = None,
     ) -> ControlOutput:
         """One control step of ``periods`` dt (more than one when steps were missed: a
         lost or late telemetry datagram): outer loop, inner references, sliding-mode
-        inputs."""
+        inputs. ``ref_accel_ned_m_s2``: the reference's acceleration, which the
+        acceleration feed-forward needs (and nothing else reads)."""
         g = self._gains
         error, u = outer_loop_u(
             own_pos_ned_m, ref_pos_ned_m, ref_vel_ned_m_s, offset_ned_m, g.a_m_s, g.rho_per_m
@@ -299,9 +374,23 @@ class FormationController:
         self._held_chi_rad = chi_d
         self._held_gamma_rad = gamma_d
 
-        v_d_dot = self._speed_diff.step(v_d, periods)
-        chi_d_dot = self._chi_diff.step(chi_d, periods)
-        gamma_d_dot = self._gamma_diff.step(gamma_d, periods)
+        if self._feedforward:
+            if ref_accel_ned_m_s2 is None:
+                raise ValueError("the acceleration feed-forward needs the reference's acceleration")
+            cg = math.cos(own_gamma_rad)
+            own_vel = (
+                own_speed_m_s * cg * math.cos(own_chi_rad),
+                own_speed_m_s * cg * math.sin(own_chi_rad),
+                -own_speed_m_s * math.sin(own_gamma_rad),
+            )
+            u_dot = outer_loop_u_dot(
+                error, own_vel, ref_vel_ned_m_s, ref_accel_ned_m_s2, g.a_m_s, g.rho_per_m
+            )
+            v_d_dot, chi_d_dot, gamma_d_dot = reference_rates(u, u_dot)
+        else:
+            v_d_dot = self._speed_diff.step(v_d, periods)
+            chi_d_dot = self._chi_diff.step(chi_d, periods)
+            gamma_d_dot = self._gamma_diff.step(gamma_d, periods)
 
         s_v = own_speed_m_s - v_d
         s_gamma = own_gamma_rad - gamma_d
@@ -355,7 +444,7 @@ def step_leader(
     periods: int = 1,
     point: PathPoint | None = None,
 ) -> ControlOutput:
-    """Leader mode: the reference is the desired path and its exact derivative, no offset.
+    """Leader mode: the reference is the desired path and its exact derivatives, no offset.
     ``point``: the path at ``time_s``, for a caller that has already evaluated it."""
     if point is None:
         point = path.at(time_s)
@@ -368,4 +457,5 @@ def step_leader(
         point.vel_ned_m_s,
         (0.0, 0.0, 0.0),
         periods,
+        point.accel_ned_m_s2,
     )

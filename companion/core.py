@@ -44,6 +44,7 @@ from companion.config import CompanionConfig, SeriesConfig
 from companion.controller import (
     ControllerGains,
     ControlOutput,
+    Feedforward,
     FormationController,
     level_flight_accel,
     step_leader,
@@ -52,7 +53,6 @@ from companion.differentiator import DifferentiatorForm
 from companion.engagement import Engagement
 from companion.estimator import (
     CameraMeasurement,
-    ConstantVelocityModel,
     EstimatorParams,
     NeighbourEstimate,
     NeighbourEstimator,
@@ -60,6 +60,7 @@ from companion.estimator import (
 )
 from companion.outputs import OutputProfile, OutputStep, make_profile
 from companion.own_state import OwnStateTracker
+from companion.process_models import process_model
 from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import FrameFilter, MavCodec, MavMessage
 from mavlink_dialect.framing import HEADER_LEN, payload_offset
@@ -108,6 +109,7 @@ def controller_gains(config: CompanionConfig) -> ControllerGains:
         else DifferentiatorForm.CRITICAL,
         differentiator_initialise_on_first_input=c.differentiator.initial == "first_input",
         boundary_layer=None if phi is None else (phi, phi, phi),
+        feedforward=Feedforward(c.feedforward),
     )
 
 
@@ -144,7 +146,7 @@ class CompanionCore:
         """Camera frames ``receive_camera`` would only count as other neighbours, left
         undecoded (None: decode every frame, as a test's reference does)."""
         estimator = config.estimator
-        self._estimator_model = ConstantVelocityModel(estimator.accel_sigma_m_s2)
+        self._estimator_model = process_model(estimator)
         self._estimator_params = EstimatorParams(
             nis_gate=estimator.gate_nis,
             max_consecutive_rejections=estimator.reinit_after_rejections,
@@ -430,7 +432,12 @@ class CompanionCore:
             assert estimate is not None
             ref_pos, ref_vel = estimate.pos_ned_m, estimate.vel_ned_m_s
             output = self.controller.step(
-                *_own(own), ref_pos, ref_vel, self.config.offset_ned_m, periods
+                *_own(own),
+                ref_pos,
+                ref_vel,
+                self.config.offset_ned_m,
+                periods,
+                estimate.accel_ned_m_s2,
             )
             offset = self.config.offset_ned_m
             desired_pos = (ref_pos[0] + offset[0], ref_pos[1] + offset[1], ref_pos[2] + offset[2])

@@ -2,9 +2,11 @@
 
 The state is the neighbour's NED position and velocity (and whatever else a
 pluggable :class:`ProcessModel` adds); the constant-velocity model of
-Eqs. (4)/(6) is provided, with piecewise-constant white-acceleration process
+Eqs. (4)/(6) is provided here, with piecewise-constant white-acceleration process
 noise (the acceleration is constant over each prediction, zero-mean, with
-standard deviation sigma_a in m/s^2 -- the unit the scenarios give it in).
+standard deviation sigma_a in m/s^2 -- the unit the scenarios give it in); a
+constant-acceleration model, which also estimates the neighbour's acceleration,
+is in companion/process_models.py.
 The filter is filterpy's ``ExtendedKalmanFilter`` rewritten in plain numpy
 (:class:`_ExtendedKalmanFilter`), operation for operation in the paths used here
 so that every double is the same: a companion runs on small computers, and
@@ -90,6 +92,11 @@ class ProcessModel(Protocol):
         """Indices of the NED velocity (m/s) in the state."""
         ...
 
+    @property
+    def acceleration_indices(self) -> tuple[int, int, int] | None:
+        """Indices of the NED acceleration (m/s^2) in the state; None if it has none."""
+        ...
+
     def F(self, dt_s: float) -> FloatArray:
         """State transition over dt (dim x dim)."""
         ...
@@ -136,6 +143,11 @@ class ConstantVelocityModel:
     def velocity_indices(self) -> tuple[int, int, int]:
         """vx, vy, vz last."""
         return (3, 4, 5)
+
+    @property
+    def acceleration_indices(self) -> None:
+        """No acceleration: it is the process noise."""
+        return None
 
     def F(self, dt_s: float) -> FloatArray:
         """``[[I, dt I], [0, I]]``."""
@@ -251,6 +263,8 @@ class NeighbourEstimate(NamedTuple):
     """Trace of the position block, m^2."""
     vel_cov_trace_m2_s2: float
     """Trace of the velocity block, m^2/s^2."""
+    accel_ned_m_s2: Vec3 | None = None
+    """Acceleration, m/s^2, for a process model that has one (None for constant velocity)."""
 
 
 def _body(rel: Vec3, chi_rad: float, gamma_rad: float) -> tuple[Vec3, Mat3]:
@@ -497,6 +511,7 @@ class NeighbourEstimator:
         dim = model.dim
         self._pos_idx = model.position_indices
         self._vel_idx = model.velocity_indices
+        self._acc_idx = model.acceleration_indices
         self._ekf = _ExtendedKalmanFilter(dim_x=dim, dim_z=3)
         # Reused every update: the filter copies z and only reads H, hx and R.
         self._H = np.zeros((3, dim))
@@ -669,6 +684,7 @@ class NeighbourEstimator:
         vx, vy, vz = self._vel_idx
         state = x[:, 0].tolist()
         variances = p.diagonal().tolist()
+        acc = self._acc_idx
         return NeighbourEstimate(
             time_s=time_s,
             pos_ned_m=(state[px], state[py], state[pz]),
@@ -677,4 +693,5 @@ class NeighbourEstimator:
             covariance=p,
             pos_cov_trace_m2=variances[px] + variances[py] + variances[pz],
             vel_cov_trace_m2_s2=variances[vx] + variances[vy] + variances[vz],
+            accel_ned_m_s2=None if acc is None else (state[acc[0]], state[acc[1]], state[acc[2]]),
         )

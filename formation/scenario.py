@@ -27,6 +27,7 @@ from companion.config import (
     PathConfig,
     Px4Output,
     VehicleLimits,
+    check_feedforward,
 )
 from formation.config_loading import ConfigError, load_mapping, validate
 from mavlink_dialect import ports
@@ -206,6 +207,8 @@ class Scenario(Model):
         for i, v in enumerate(self.vehicles):
             _check_role(i, v, by_sysid, self.path is not None)
         _check_no_cycles(self.vehicles)
+        if any(v.role == "follower" for v in self.vehicles):
+            check_feedforward(self.controller, self.estimator)
         self._check_ports()
         self._check_events(by_sysid)
         return self

@@ -369,6 +369,10 @@ class InterleavedConstantVelocity:
     def velocity_indices(self) -> tuple[int, int, int]:
         return (1, 3, 5)
 
+    @property
+    def acceleration_indices(self) -> None:
+        return None
+
     def _permute(self, m: FloatArray) -> FloatArray:
         return m[np.ix_(self.order, self.order)]
 
