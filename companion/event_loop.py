@@ -33,7 +33,7 @@ STOP_CHECK_PERIOD_S = 1.0
 def kill_target(line: str) -> int | None:
     """The system id a ``kill SYSID`` control line names; None for any other line."""
     words = line.split()
-    if len(words) == 2 and words[0] == "kill" and words[1].isdigit():
+    if len(words) == 2 and words[0] == "kill" and words[1].isascii() and words[1].isdecimal():
         return int(words[1])
     return None
 
@@ -59,9 +59,10 @@ class _Registrations:
         registered = self.link[id(runner)]
         if wanted == registered:
             return
-        if registered is not None:
+        if registered is not None and self.owner.get(registered[0]) is runner:
+            # only its own: a closed socket's number may already be another's
             self.poller.unregister(registered[0])
-            self.owner.pop(registered[0], None)
+            del self.owner[registered[0]]
         if wanted is not None:
             self.poller.register(*wanted)
             self.owner[wanted[0]] = runner
@@ -109,7 +110,8 @@ def serve(
                 due = runner_due if due is None else min(due, runner_due)
         now = clock()
         if stop_check is not None:
-            due = min(due, now + STOP_CHECK_PERIOD_S) if due is not None else now + 1.0
+            check_s = now + STOP_CHECK_PERIOD_S
+            due = check_s if due is None else min(due, check_s)
         timeout_ms = None if due is None else max(0.0, (due - now) * 1000.0)
         ready = {fd for fd, _ in poller.poll(timeout_ms)}
         woken = {id(r) for fd in ready if (r := registrations.owner.get(fd)) is not None}

@@ -46,6 +46,7 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.core import CompanionCore
+from companion.event_loop import serve
 from companion.link_transport import (
     LinkOpenError,
     LinkTransport,
@@ -53,6 +54,7 @@ from companion.link_transport import (
     link_url,
     open_link,
 )
+from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 
 MAX_DATAGRAM = 65535
@@ -78,18 +80,21 @@ def run_companions(
     until SIGINT/SIGTERM or ``stop_check``; each writes its stats as it stops.
 
     ``control_fd``: a pipe of control lines (``kill SYSID``). Raises CompanionStartError
-    if a companion's sockets cannot be opened; those opened are closed again."""
-    from companion.event_loop import serve
-    from mavlink_dialect.control_pipe import PipeLines
-
+    if a companion's sockets cannot be opened; those opened are closed again, and no
+    stats are written (nothing flew)."""
     wake_r, wake_w = socket.socketpair()
     opened: list[CompanionRunner] = []
     try:
         for sock in (wake_r, wake_w):
             sock.setblocking(False)
-        for runner in runners:
-            opened.append(runner)
-            runner.open()
+        try:
+            for runner in runners:
+                opened.append(runner)
+                runner.open()
+        except CompanionStartError:
+            for runner in opened:  # nothing flew: no stats that look like a flight
+                runner.close(write_stats=False)
+            raise
         control = PipeLines(control_fd) if control_fd is not None else None
         with _stop_on_signals(wake_w) as signals:
             serve(list(runners), wake_r, signals, stop_check, control)
@@ -193,16 +198,11 @@ def _enable_timestamps(sock: socket.socket) -> bool:
 
 
 class CompanionRunner:
-    def __init__(
-        self,
-        config: CompanionConfig,
-        stats_path: Path | None = None,
-        stop_check: Callable[[float], bool] | None = None,
-    ) -> None:
+    """One companion's sockets, core and figures; ``run_companions`` flies one or several."""
+
+    def __init__(self, config: CompanionConfig, stats_path: Path | None = None) -> None:
         self.config = config
         self.stats_path = stats_path
-        self.stop_check = stop_check
-        """Asked at least once a second with the clock: True stops the companion."""
         self.camera: CameraSocket | None = None
         self.core = CompanionCore(config, solve_clock=time.perf_counter)
         try:
@@ -227,10 +227,6 @@ class CompanionRunner:
         """Process start to its first setpoint (in lockstep: once the plant steps, which
         waits for every companion)."""
 
-    def run(self) -> int:
-        """Open the sockets, fly until a signal or ``stop_check`` says stop, write the stats."""
-        return run_companions([self], self.stop_check)
-
     def open(self) -> None:
         """Bind the camera socket and open the link (CompanionStartError if either fails)."""
         net = self.config.network
@@ -241,13 +237,14 @@ class CompanionRunner:
         except OSError as exc:
             camera.close()
             raise CompanionStartError(
-                f"cannot bind udp {net.camera_listen.host}:{net.camera_listen.port}: {exc.strerror}"
+                f"UAV {self.config.sysid}: cannot bind udp "
+                f"{net.camera_listen.host}:{net.camera_listen.port}: {exc.strerror}"
             ) from exc
         self.camera = CameraSocket(camera)
         try:
             self.link = open_link(self.url, time.monotonic())
         except LinkOpenError as exc:
-            raise CompanionStartError(str(exc)) from exc
+            raise CompanionStartError(f"UAV {self.config.sysid}: {exc}") from exc
 
     def close(self, write_stats: bool = True) -> None:
         """Write the stats (unless told not to: a companion killed in a worker writes none,

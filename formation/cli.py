@@ -101,6 +101,8 @@ def cmd_companion(args: argparse.Namespace) -> int:
 
     if args.uavs is not None:
         return _companion_worker(args)
+    if args.control:
+        raise ConfigError("--control goes with --uavs (a worker's kill lines)")
     if (args.scenario is None) == (args.config is None):
         raise ConfigError("give either --scenario FILE --uav SYSID or --config FILE")
     if args.config is not None:
@@ -132,7 +134,9 @@ def _companion_worker(args: argparse.Namespace) -> int:
     from companion.runner import CompanionRunner, CompanionStartError, run_companions
     from formation.scenario import companion_config, load_scenario
 
-    given = [f"--{name.replace('_', '-')}" for name in WORKER_EXCLUDES if getattr(args, name)]
+    given = [
+        f"--{name.replace('_', '-')}" for name in WORKER_EXCLUDES if getattr(args, name) is not None
+    ]
     if given:
         raise ConfigError(f"--uavs takes its UAVs' settings from --scenario, not {given[0]}")
     if args.scenario is None:
@@ -150,9 +154,8 @@ def _companion_worker(args: argparse.Namespace) -> int:
             config = config.model_copy(update={"autopilot": args.autopilot})
         stats = Path(args.stats.replace("{sysid}", str(sysid))) if args.stats else None
         runners.append(CompanionRunner(config, stats))
-    print(
-        f"formation companion: UAVs {' '.join(map(str, args.uavs))} in one process", file=sys.stderr
-    )
+    # A log line the supervisor never takes for a companion's last words ("---").
+    print(f"--- companion worker: UAVs {' '.join(map(str, args.uavs))}", file=sys.stderr)
     control = sys.stdin.fileno() if args.control else None
     try:
         return run_companions(runners, ParentWatch(args.parent_pid).orphaned, control)

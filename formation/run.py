@@ -181,7 +181,9 @@ def run_formation(
             args = [*FORMATION, "companion", "--scenario", str(resolved), "--uavs"]
             args += [*map(str, group), *clock, "--control"]
             args += ["--stats", str(run_dir / "companion-{sysid}.json")]
-            worker = Child(f"companion-worker-{n}", args, run_dir, False, control=True)
+            worker = Child(
+                f"companion-worker-{n}", args, run_dir, capture_stdout=False, control=True
+            )
             started.update({sysid: WorkerMember(worker, sysid) for sysid in group})
         return started
 
@@ -221,7 +223,7 @@ def run_formation(
                     _on_event(supervisor, line, terminal)
             supervisor.check()
         finally:
-            stop_all([plant, *supervisor.running])
+            stop_all([plant, *(c for c in supervisor.children if c.poll() is None)])
             progress.done()
             for child in (plant, *supervisor.children):
                 child.close()

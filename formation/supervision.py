@@ -94,11 +94,6 @@ class Supervisor:
         """Every companion process started, once each (a worker hosts several)."""
         return _unique([c.process for c in (*self.live.values(), *self.gone)])
 
-    @property
-    def running(self) -> list[Child]:
-        """The processes of the companions still flying, once each."""
-        return _unique([c.process for c in self.live.values()])
-
     def on_event(self, kind: str, sysid: int, t_s: float) -> None:
         """A process event the plant announced at simulation time ``t_s``."""
         if kind == "companion_kill":

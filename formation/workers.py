@@ -34,18 +34,27 @@ def parse_per_process(text: str) -> PerProcess:
     """``--companions-per-process``: a whole number >= 1 or ``auto``."""
     if text == "auto":
         return "auto"
-    if not text.isdigit() or int(text) < 1:
+    if not (text.isascii() and text.isdecimal()) or int(text) < 1:
         raise ValueError(f"expected a whole number >= 1 or 'auto', got {text!r}")
     return int(text)
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity: taskset, a container's
+    cpuset), not every core of the host."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
 def per_process(choice: PerProcess, companions: int, cores: int | None = None) -> int:
-    """How many companions each process hosts (never more than there are)."""
+    """How many companions each process hosts (never more than there are); ``auto``
+    spreads them over ``cores`` (default: the usable cores)."""
     if choice != "auto":
         return max(1, min(choice, companions))
     if companions <= AUTO_WORKERS_ABOVE_UAVS:
         return 1
-    return math.ceil(companions / max(1, cores or os.cpu_count() or 1))
+    return math.ceil(companions / max(1, cores or usable_cores()))
 
 
 def groups(sysids: list[int], size: int) -> list[list[int]]:

@@ -11,5 +11,9 @@
 * ``ports`` -- component ids and the default UDP port map.
 
 Both the simulator (``sitl_plant``) and the flight code (``companion``) speak
-only through this package.
+only through this package. As the one package both may import, it also holds the
+few other pieces they share: ``config_base`` (validated configuration types),
+``geodesy``, ``stream`` (MAVLink over a byte stream), ``control_pipe`` (the line
+protocol ``formation run`` speaks with its processes) and ``process_stats`` (a
+process's age and peak memory for the stats files).
 """

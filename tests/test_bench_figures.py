@@ -4,8 +4,6 @@ camera arrival was timed, the companion core's time per step, the loopback costs
 from __future__ import annotations
 
 import json
-import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from formation import bench, loopback
+from formation import bench, loopback, workers
 from formation.config_loading import load_mapping
 
 
@@ -162,9 +160,11 @@ def test_a_formation_larger_than_mavlink_system_ids_allow_is_refused_before_flyi
     assert bench.generated_scenario(250, 1.0)["vehicles"][-1]["sysid"] == 250
 
 
-def test_each_companions_per_process_size_is_flown_once_per_scenario() -> None:
+def test_each_companions_per_process_size_is_flown_once_per_scenario(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setattr(workers, "usable_cores", lambda: 2)
     four = bench.generated_scenario(4, 1.0)
     assert bench._sizes(four, [1, "auto", 4, 8]) == [1, 4]  # auto is 1, 8 is all four
-    auto = math.ceil(64 / (os.cpu_count() or 1))  # about one worker per core
     sizes = bench._sizes(bench.generated_scenario(64, 1.0), [1, "auto", 4])
-    assert sizes == list(dict.fromkeys([1, auto, 4]))
+    assert sizes == [1, 32, 4]  # auto: one worker per core

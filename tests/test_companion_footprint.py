@@ -1,8 +1,10 @@
 """What a companion process loads: it runs on small computers (issue 11).
 
 Checked without timing anything (machines here pause at random): the modules a
-companion imports -- no scipy, no filterpy, no simulator -- and its resident memory
-once imported, with a generous bound. Import time and memory are measured by
+companion imports -- no scipy, no filterpy, no simulator (with ``--scenario``, only the
+plant's configuration models, to validate the scenario) -- and its resident memory once
+imported, with a generous bound; and a companion process's and a worker's start-up and
+peak memory from their own stats, with generous bounds. Import time and memory are measured by
 ``formation bench``; here a fresh interpreter imports what ``formation companion``
 runs and reports ``sys.modules`` and VmRSS.
 """
@@ -24,6 +26,8 @@ from tests.support.scenarios import ports_of, scenario_dict, write_scenario
 PROBE = """
 import json, sys
 import companion.runner, companion.core, companion.outputs.ardupilot, companion.outputs.px4
+import formation.cli  # what `formation companion --scenario` runs, and loads
+from formation.scenario import companion_config, load_scenario
 from companion.config import CompanionConfig
 from companion.core import CompanionCore
 config = CompanionConfig.model_validate(
@@ -53,9 +57,15 @@ def test_a_companion_loads_no_scipy_filterpy_or_simulator_and_stays_small() -> N
     data = probe()
     modules = data["modules"]
     assert isinstance(modules, list)
-    heavy = [m for m in modules if m.split(".")[0] in ("scipy", "filterpy", "matplotlib")]
-    assert heavy == []
-    assert not [m for m in modules if m.split(".")[0] in ("sitl_plant", "formation")]
+    heavy = ("scipy", "filterpy", "matplotlib", "cvxpy")
+    assert [m for m in modules if m.split(".")[0] in heavy] == []
+    # `--scenario` validates the whole scenario, so the plant's configuration models
+    # (pydantic: config, events, impairment) load; the simulator itself does not
+    plant = sorted(m for m in modules if m.split(".")[0] == "sitl_plant")
+    assert set(plant) <= {"sitl_plant", "sitl_plant.config", "sitl_plant.events"} | {
+        "sitl_plant.impairment"
+    }, plant
+    assert not [m for m in modules if m.startswith("formation.") and "latency" in m]
     rss_kb = data["rss_kb"]
     assert isinstance(rss_kb, int)
     assert rss_kb / 1024 < RSS_BOUND_MB

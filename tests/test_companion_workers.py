@@ -13,6 +13,8 @@ import json
 import os
 import re
 import signal
+import socket
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -27,7 +29,7 @@ from formation.workers import AUTO_WORKERS_ABOVE_UAVS, groups, parse_per_process
 from tests.support.formation_run import run_to_end
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
-from tests.support.scenarios import scenario_dict, write_scenario
+from tests.support.scenarios import ports_of, scenario_dict, write_scenario
 from tests.test_faults_run import config, in_memory_truth, process_pid
 
 pytestmark = pytest.mark.processes
@@ -49,7 +51,10 @@ def test_per_process_choices() -> None:
     assert per_process(8, 4) == 4  # never more than there are
     assert groups([1, 2, 3, 4, 5], 2) == [[1, 2], [3, 4], [5]]
     assert kill_target("kill 3") == 3
-    assert [kill_target(s) for s in ("kill", "kill x", "stop 3", "kill 3 4")] == [None] * 4
+    odd = ("kill", "kill x", "stop 3", "kill 3 4", "kill \u00b2", "kill -3")
+    assert [kill_target(s) for s in odd] == [None] * len(odd)
+    with pytest.raises(ValueError):
+        parse_per_process("\u00b2")  # a digit to isdigit(), not to int()
 
 
 def test_the_run_flag_refuses_what_is_not_a_count(capsys: pytest.CaptureFixture[str]) -> None:
@@ -122,8 +127,9 @@ def test_a_worker_that_dies_takes_its_companions_and_the_others_fly_on(tmp_path:
         output = process.output()
     assert code == 1, output
     line = next(s for s in output.splitlines() if s.startswith("failed:"))
-    for sysid in (3, 4):
-        assert re.search(rf"companion-{sysid} died \(signal SIGKILL\) at t = \d+\.\d\d s", line)
+    for sysid in (3, 4):  # and nothing after it: a worker's log says no last words for them
+        died = rf"companion-{sysid} died \(signal SIGKILL\) at t = \d+\.\d\d s(?! \()"
+        assert re.search(died, line), line
     assert "companion-1 died" not in line and "companion-2 died" not in line
     metrics = {v["sysid"]: v for v in json_of(out / "metrics.json")["vehicles"]}
     assert json_of(out / "counters.json")["steps"] == 1400  # flew its whole duration
@@ -133,8 +139,8 @@ def test_a_worker_that_dies_takes_its_companions_and_the_others_fly_on(tmp_path:
 
 
 def test_a_worker_started_by_hand_serves_its_uavs_until_sigterm(tmp_path: Path) -> None:
-    # Without formation run: a plant and one worker for all three followers; on SIGTERM
-    # the worker writes every member's stats.
+    # Without formation run: a plant and one worker for all four UAVs; on SIGTERM the
+    # worker writes every member's stats.
     path = write_scenario(tmp_path, scenario_dict("case1", duration_s=2.0))
     run_dir = tmp_path / "run"
     plant = [*FORMATION, "plant", "--scenario", str(path), "--out", str(run_dir), "--lockstep"]
@@ -152,3 +158,59 @@ def test_a_worker_started_by_hand_serves_its_uavs_until_sigterm(tmp_path: Path) 
         # and one more: the plant's telemetry after its last step, answered too (a
         # process per UAV does the same: 3001 setpoints in case 1's 3000 steps)
         assert sent == companion.setpoints_sent + 1 > 150, (i, sent)
+
+
+def test_a_companion_killed_in_its_worker_writes_no_stats_and_the_others_fly_on(
+    tmp_path: Path,
+) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1", duration_s=600.0))
+    run_dir = tmp_path / "run"
+    plant = [*FORMATION, "plant", "--scenario", str(path), "--out", str(run_dir), "--realtime"]
+    stats = str(tmp_path / "companion-{sysid}.json")
+    worker = [*FORMATION, "companion", "--scenario", str(path), "--uavs", "1", "2", "3", "4"]
+    worker += ["--realtime", "--control", "--stats", stats]  # all four: the plant starts
+    with started(plant, tmp_path, "plant"):
+        control = subprocess.Popen(
+            worker, stdin=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path
+        )
+        try:
+            tlog = run_dir / "telemetry.tlog"
+            wait_until(lambda: tlog.exists() and tlog.stat().st_size > 50_000, 60, "flying")
+            assert control.stdin is not None
+            control.stdin.write("kill 3\n")
+            control.stdin.flush()
+            time.sleep(1.0)
+            assert control.poll() is None  # the worker flies on with the others
+            control.send_signal(signal.SIGTERM)
+            _, err = control.communicate(timeout=30)
+        finally:
+            if control.poll() is None:
+                control.kill()
+                control.wait()
+    assert control.returncode == 0, err
+    assert not (tmp_path / "companion-3.json").exists()  # killed: no stats, as SIGKILL
+    for sysid in (1, 2, 4):
+        assert json_of(tmp_path / f"companion-{sysid}.json")["setpoints_sent"] > 100
+
+
+def test_a_worker_that_cannot_start_names_the_uav_and_writes_no_stats(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, scenario_dict("case1"))
+    _, camera_base = ports_of(path)
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", camera_base + 2))  # UAV 3's camera port
+    try:
+        args = [*FORMATION, "companion", "--scenario", str(path), "--uavs", "2", "3", "4"]
+        args += ["--stats", str(tmp_path / "companion-{sysid}.json")]
+        result = subprocess.run(
+            args,
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+        )
+    finally:
+        taken.close()
+    assert result.returncode == 2, result.stderr
+    said = [line for line in result.stderr.splitlines() if not line.startswith("---")]
+    assert len(said) == 1 and said[0].startswith("formation companion: UAV 3: cannot bind udp")
+    assert not list(tmp_path.glob("companion-*.json"))  # nothing flew
