@@ -139,6 +139,12 @@ class EngagementConfig(Model):
     """A mode or arming request not acknowledged is repeated this often (vehicle time)."""
 
 
+def check_airspeed_range(low_m_s: float | None, high_m_s: float | None) -> None:
+    """An autopilot's airspeed bounds, as a profile is told them: the lower below the upper."""
+    if low_m_s is not None and high_m_s is not None and low_m_s >= high_m_s:
+        raise ValueError("airspeed_min_m_s must be below airspeed_max_m_s")
+
+
 class ArduPilotOutput(Model):
     """What the ``ardupilot`` profile sends (``companion/outputs/ardupilot.py``)."""
 
@@ -166,9 +172,7 @@ class ArduPilotOutput(Model):
 
     @model_validator(mode="after")
     def _airspeeds(self) -> ArduPilotOutput:
-        low, high = self.airspeed_min_m_s, self.airspeed_max_m_s
-        if low is not None and high is not None and low >= high:
-            raise ValueError("airspeed_min_m_s must be below airspeed_max_m_s")
+        check_airspeed_range(self.airspeed_min_m_s, self.airspeed_max_m_s)
         return self
 
 
@@ -210,9 +214,7 @@ class Px4Output(Model):
 
     @model_validator(mode="after")
     def _airspeeds(self) -> Px4Output:
-        low, high = self.airspeed_min_m_s, self.airspeed_max_m_s
-        if low is not None and high is not None and low >= high:
-            raise ValueError("airspeed_min_m_s must be below airspeed_max_m_s")
+        check_airspeed_range(self.airspeed_min_m_s, self.airspeed_max_m_s)
         return self
 
 

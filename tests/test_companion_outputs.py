@@ -447,3 +447,17 @@ def test_a_global_own_state_needs_its_home_given() -> None:
         config("generic", own_state_source="global")
     home = {"lat_deg": -35.36, "lon_deg": 149.16, "alt_m": 584.0}
     assert config("generic", own_state_source="global", home=home).home.alt_m == 584.0
+
+
+@pytest.mark.parametrize("profile", ["ardupilot", "px4"])
+def test_an_airspeed_range_upside_down_is_refused_in_one_line(profile: str) -> None:
+    from pydantic import ValidationError
+
+    from companion.config import CompanionConfig
+
+    data = {"sysid": 2, "role": "follower", "reference_sysid": 1, "autopilot": profile}
+    bounds = {"airspeed_min_m_s": 2.0, "airspeed_max_m_s": 2.0}
+    with pytest.raises(ValidationError, match="airspeed_min_m_s must be below airspeed_max_m_s"):
+        CompanionConfig.model_validate({**data, profile: bounds})
+    ok = CompanionConfig.model_validate({**data, profile: {**bounds, "airspeed_max_m_s": 3.0}})
+    assert getattr(ok, profile).airspeed_max_m_s == 3.0
