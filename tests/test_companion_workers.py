@@ -30,7 +30,7 @@ from tests.support.formation_run import run_to_end
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import ports_of, scenario_dict, write_scenario
-from tests.test_faults_run import config, in_memory_truth, process_pid
+from tests.test_faults_run import companion_pid, config, in_memory_truth
 
 pytestmark = pytest.mark.processes
 
@@ -101,15 +101,6 @@ def test_workers_fly_the_same_truth_and_obey_scripted_kills(tmp_path: Path) -> N
     assert json_of(out / "companion-4.json")["reengagements"] == 1
 
 
-def _worker_pid(scenario: Path, first_uav: int) -> int | None:
-    """The worker process (``companion --scenario S --uavs FIRST ...``) hosting a UAV."""
-    pid = process_pid(b"companion", scenario, b"--uavs", str(first_uav).encode())
-    if pid is None:
-        return None
-    args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-    return pid if args[args.index(b"--uavs") + 1] == str(first_uav).encode() else None
-
-
 def test_a_worker_that_dies_takes_its_companions_and_the_others_fly_on(tmp_path: Path) -> None:
     path = write_scenario(tmp_path, scenario_dict("case1", duration_s=14.0), "dies.yaml")
     out = tmp_path / "dies"
@@ -118,7 +109,8 @@ def test_a_worker_that_dies_takes_its_companions_and_the_others_fly_on(tmp_path:
     args += ["--companions-per-process", "2"]
     with started(args, tmp_path, "dies") as process:
         resolved = out / "scenario.yaml"
-        pid = wait_until(lambda: _worker_pid(resolved, 3), 60, "the worker of UAVs 3 and 4")
+        worker = lambda: companion_pid(resolved, b"--uavs", 3)  # noqa: E731
+        pid = wait_until(worker, 60, "the worker of UAVs 3 and 4")
         tlog = out / "telemetry.tlog"
         wait_until(lambda: tlog.exists() and tlog.stat().st_size > 0, 60, "the plant stepping")
         time.sleep(4.0)

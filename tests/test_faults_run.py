@@ -169,12 +169,14 @@ def process_pid(role: bytes, scenario: Path, *extra: bytes) -> int | None:
     return None
 
 
-def _companion_pid(scenario: Path, sysid: int) -> int | None:
-    pid = process_pid(b"companion", scenario, b"--uav", str(sysid).encode())
+def companion_pid(scenario: Path, flag: bytes, sysid: int) -> int | None:
+    """The ``formation companion --scenario SCENARIO`` process whose ``flag`` (``--uav``,
+    or a worker's ``--uavs``) is followed by ``sysid``."""
+    pid = process_pid(b"companion", scenario, flag, str(sysid).encode())
     if pid is None:
         return None
     args = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
-    return pid if args[args.index(b"--uav") + 1] == str(sysid).encode() else None
+    return pid if args[args.index(flag) + 1] == str(sysid).encode() else None
 
 
 def _kill_companion_2(tmp: Path, data: dict[str, Any], name: str) -> tuple[Path, int, str]:
@@ -184,7 +186,7 @@ def _kill_companion_2(tmp: Path, data: dict[str, Any], name: str) -> tuple[Path,
     args += ["--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}"]
     with started(args, tmp, name) as process:
         resolved = out / "scenario.yaml"
-        pid = wait_until(lambda: _companion_pid(resolved, 2), 60, "companion 2 started")
+        pid = wait_until(lambda: companion_pid(resolved, b"--uav", 2), 60, "companion 2 started")
         tlog = out / "telemetry.tlog"  # written from the first step on
         wait_until(lambda: tlog.exists() and tlog.stat().st_size > 0, 60, "the plant stepping")
         time.sleep(5.0)
