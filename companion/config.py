@@ -14,6 +14,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from companion.reference_selection import FormationGeometry, SlotSpec
 from mavlink_dialect import ports
 from mavlink_dialect.config_base import (
     Address,
@@ -218,6 +219,36 @@ class Px4Output(Model):
         return self
 
 
+OffsetFrame = Literal["ned", "reference_velocity"]
+"""``ned``: offsets in NED (the paper's); ``reference_velocity``: in the reference's velocity
+frame, x ahead, y right, z down (``companion/offsets.py``)."""
+ReferenceSelection = Literal["fixed", "auto"]
+"""``fixed``: always the designated reference; ``auto``: the best neighbour in sight when
+it is lost (``companion/reference_selection.py``)."""
+
+
+class FormationSlotConfig(Model):
+    """One UAV of the designed formation, as every companion with ``auto`` knows it."""
+
+    sysid: SystemId
+    reference_sysid: SystemId | None = None
+    """Its designated reference; None: the leader."""
+    offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
+    """Relative to its designated reference, in ``offset_frame``'s axes, m."""
+    offset_frame: OffsetFrame = "ned"
+
+
+class AutoReferenceConfig(Model):
+    """Settings of ``reference_selection: auto``."""
+
+    hold_time_s: float = Field(default=1.0, ge=0)
+    """The designated reference must be seen this long without a break before the UAV
+    switches back to it."""
+    max_tracks: int = Field(default=8, ge=1, le=64)
+    """Neighbours tracked at once, each with its own EKF (the one seen longest ago is
+    dropped for a new one; never the reference in use)."""
+
+
 class CompanionNetwork(Model):
     autopilot: Address = Field(
         default_factory=lambda: Address(host=ports.DEFAULT_HOST, port=ports.LINK_BASE_PORT)
@@ -243,7 +274,20 @@ class CompanionConfig(Model):
     reference_sysid: SystemId | None = None
     """Followers: the neighbour it keeps formation on."""
     offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    """Followers: where to fly relative to the reference, NED metres."""
+    """Followers: where to fly relative to the reference, metres along ``offset_frame``'s
+    axes (NED by default)."""
+    offset_frame: OffsetFrame = "ned"
+    """Followers: ``ned`` (the paper's), or ``reference_velocity``: the offset turns with
+    the reference's estimated velocity (x ahead, y right, z down)."""
+    offset_course_filter_s: float = Field(default=1.0, ge=0, le=60)
+    """``reference_velocity``: time constant of the lag the reference's course passes
+    through before it turns the offset (0: none; ``companion/offsets.py``), s."""
+    reference_selection: ReferenceSelection = "fixed"
+    """Followers: ``auto`` switches to another neighbour in sight when the reference has
+    been out of sight longer than the coast time, and back (needs ``formation``)."""
+    formation: tuple[FormationSlotConfig, ...] = ()
+    """The designed formation, every UAV's reference and offset (``auto`` needs it)."""
+    auto_reference: AutoReferenceConfig = Field(default_factory=AutoReferenceConfig)
     path: PathConfig | None = None
     """Leader: the desired trajectory."""
     control_period_s: float = Field(default=0.01, gt=0, le=1.0)
@@ -285,10 +329,33 @@ class CompanionConfig(Model):
             raise ValueError("a follower needs a reference_sysid")
         if self.reference_sysid == self.sysid:
             raise ValueError("a UAV cannot follow itself")
+        if self.role == "follower" and self.reference_selection == "auto":
+            self._check_formation()
         if self.own_state_source == "global" and "home" not in self.model_fields_set:
             # A default origin would put a real vehicle thousands of km from it.
             raise ValueError("own_state_source global needs home: the formation frame's origin")
         return self
+
+    def _check_formation(self) -> None:
+        """``auto``: the formation holds this UAV as configured, one offset frame throughout
+        (slots are composed by adding offsets), and no cycle."""
+        own = [slot for slot in self.formation if slot.sysid == self.sysid]
+        if not own:
+            raise ValueError("reference_selection auto needs formation: every UAV's slot")
+        mine = own[0]
+        if mine.reference_sysid != self.reference_sysid or mine.offset_ned_m != self.offset_ned_m:
+            raise ValueError("formation: this UAV's entry differs from its reference and offset")
+        followers = [slot for slot in self.formation if slot.reference_sysid is not None]
+        if any(slot.offset_frame != self.offset_frame for slot in followers):
+            raise ValueError("formation: reference_selection auto needs one offset_frame for all")
+        check_formation_tree(self.formation)
+
+
+def check_formation_tree(formation: tuple[FormationSlotConfig, ...]) -> None:
+    """One UAV per entry, every reference in the formation, no cycle."""
+    FormationGeometry.from_slots(
+        SlotSpec(s.sysid, s.reference_sysid, s.offset_ned_m) for s in formation
+    )
 
 
 def check_feedforward(controller: ControllerConfig, estimator: EstimatorConfig) -> None:

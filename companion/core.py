@@ -58,9 +58,12 @@ from companion.estimator import (
     NeighbourEstimator,
     UpdateOutcome,
 )
+from companion.neighbour_tracks import NeighbourTracks
+from companion.offsets import ReferenceFrameOffset
 from companion.outputs import OutputProfile, OutputStep, make_profile
 from companion.own_state import OwnStateTracker
 from companion.process_models import process_model
+from companion.reference_selection import FormationGeometry, ReferenceSelector, SlotSpec, Switch
 from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import FrameFilter, MavCodec, MavMessage
 from mavlink_dialect.framing import HEADER_LEN, payload_offset
@@ -84,6 +87,8 @@ and reorders is only out of order)."""
 TRACKING_TIMEOUT_S = 0.1
 """A reference not measured for longer than this is coasting."""
 HEARTBEAT_PERIOD_S = 1.0
+MAX_SWITCHES_LOGGED = 1000
+"""``reference_switch_log`` keeps the first this many switches (all are counted)."""
 MAX_PERIODS = 50
 """Missed control steps the differentiators catch up on (beyond, Ad ** k is ~0)."""
 NAN3 = (math.nan, math.nan, math.nan)
@@ -140,8 +145,22 @@ class CompanionCore:
         self.link = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
         self.camera = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
         self.path = desired_path(config)
-        self._camera_skip: FrameFilter | None = other_neighbour_filter(
-            self.sysid, config.reference_sysid, leader=self.path is not None
+        self.auto = self.path is None and config.reference_selection == "auto"
+        """Automatic reference selection: every neighbour in sight is tracked."""
+        self._geometry = (
+            FormationGeometry.from_slots(
+                SlotSpec(s.sysid, s.reference_sysid, s.offset_ned_m) for s in config.formation
+            )
+            if self.auto
+            else None
+        )
+        self._turning_offset = config.offset_frame == "reference_velocity"
+        self._camera_skip: FrameFilter | None = (
+            None
+            if self.auto
+            else other_neighbour_filter(
+                self.sysid, config.reference_sysid, leader=self.path is not None
+            )
         )
         """Camera frames ``receive_camera`` would only count as other neighbours, left
         undecoded (None: decode every frame, as a test's reference does)."""
@@ -172,6 +191,26 @@ class CompanionCore:
         self.profile: OutputProfile = make_profile(self.config)
         self.controller = FormationController(controller_gains(self.config))
         self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+        """The estimator of the reference in use."""
+        self._selector: ReferenceSelector | None = None
+        self._tracks: NeighbourTracks | None = None
+        if self._geometry is not None:
+            coast_s = self.config.estimator.coast_time_s
+            self._selector = ReferenceSelector(
+                self.sysid,
+                self._geometry,
+                TRACKING_TIMEOUT_S,
+                coast_s,
+                self.config.auto_reference.hold_time_s,
+            )
+            self._tracks = NeighbourTracks(
+                lambda: NeighbourEstimator(self._estimator_model, self._estimator_params),
+                self.config.auto_reference.max_tracks,
+                TRACKING_TIMEOUT_S,
+                TRACKING_TIMEOUT_S + coast_s,
+            )
+        self._offset_frame = ReferenceFrameOffset(self.config.offset_course_filter_s)
+        self.switch_log: list[Switch] = []
         engagement = self.config.engagement
         self.engagement = Engagement(
             self.sysid,
@@ -318,7 +357,7 @@ class CompanionCore:
             if msg.get_type() != "CAMERA_RELATIVE_BEARING" or msg.observer_sysid != self.sysid:
                 self.counters["camera_foreign"] += 1
                 continue
-            if msg.detected_sysid != self.config.reference_sysid or self.path is not None:
+            if not self._wanted(msg.detected_sysid):
                 self.counters["camera_other_neighbours"] += 1
                 continue
             if not msg.flags & mavlink.FORMATION_CAMERA_FLAGS_DETECTED:
@@ -339,6 +378,13 @@ class CompanionCore:
                 self._control_now(now_s)
         return used
 
+    def _wanted(self, detected_sysid: int) -> bool:
+        """Is a detection of this neighbour used: the reference's (a leader uses none); with
+        ``auto``, any neighbour it may follow."""
+        if self._selector is not None:
+            return self._selector.is_candidate(detected_sysid)
+        return self.path is None and detected_sysid == self.config.reference_sysid
+
     def _measure(self, msg: MavMessage, vehicle_s: float | None) -> bool:
         image_time_s = msg.time_usec / 1e6
         if vehicle_s is not None and image_time_s > vehicle_s + FUTURE_IMAGE_TOLERANCE_S:
@@ -349,9 +395,6 @@ class CompanionCore:
         if pose is None:
             self.counters["camera_before_telemetry"] += 1
             return False
-        if self._lost:
-            self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
-            self._lost = False
         measurement = CameraMeasurement(
             image_time_s,
             float(msg.range_m),
@@ -360,8 +403,28 @@ class CompanionCore:
             float(msg.range_std_m),
             float(msg.angle_std_rad),
         )
-        outcome = self.estimator.update(measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad)
-        self.counters[f"measurements_{outcome.value}"] += 1
+        if self._tracks is not None and self._selector is not None:
+            current = self._selector.current
+            outcome = self._tracks.update(
+                msg.detected_sysid,
+                measurement,
+                pose.pos_ned_m,
+                pose.chi_rad,
+                pose.gamma_rad,
+                keep=current,
+            )
+            self.counters[f"measurements_{outcome.value}"] += 1
+            if msg.detected_sysid != current:
+                return False
+            self.estimator = self._tracks.tracks[current].estimator  # restarted if stale
+        else:
+            if self._lost:
+                self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+                self._lost = False
+            outcome = self.estimator.update(
+                measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad
+            )
+            self.counters[f"measurements_{outcome.value}"] += 1
         if outcome in (UpdateOutcome.ACCEPTED, UpdateOutcome.INITIALISED):
             self._reference_seen_s = image_time_s
             return True
@@ -414,6 +477,8 @@ class CompanionCore:
         periods = 1
         if last_step_s is not None:
             periods = min(MAX_PERIODS, max(1, round((time_s - last_step_s) / self.period_s)))
+        if self._selector is not None:
+            self._select_reference(time_s)
         state = self._reference_state(time_s)
         estimate: NeighbourEstimate | None = None
         output: ControlOutput | None = None
@@ -431,15 +496,28 @@ class CompanionCore:
             estimate = self.estimator.predicted(max(time_s, estimator_time))
             assert estimate is not None
             ref_pos, ref_vel = estimate.pos_ned_m, estimate.vel_ned_m_s
+            offset = self.config.offset_ned_m if self._selector is None else self._selector.offset_m
+            if self._turning_offset:
+                # The slot turns with the reference: its velocity is the reference's plus
+                # the offset's rate (companion/offsets.py).
+                turned = self._offset_frame.in_ned(
+                    offset,
+                    ref_vel,
+                    math.sqrt(max(0.0, estimate.vel_cov_trace_m2_s2)),
+                    own.chi_rad,
+                    periods * self.period_s,
+                )
+                offset = turned.offset_ned_m
+                rate = turned.rate_ned_m_s
+                ref_vel = (ref_vel[0] + rate[0], ref_vel[1] + rate[1], ref_vel[2] + rate[2])
             output = self.controller.step(
                 *_own(own),
                 ref_pos,
                 ref_vel,
-                self.config.offset_ned_m,
+                offset,
                 periods,
                 estimate.accel_ned_m_s2,
             )
-            offset = self.config.offset_ned_m
             desired_pos = (ref_pos[0] + offset[0], ref_pos[1] + offset[1], ref_pos[2] + offset[2])
         else:
             ref_pos = ref_vel = NAN3
@@ -479,6 +557,32 @@ class CompanionCore:
         self.outgoing.append(b"".join(frames))
         self.setpoints_sent += 1
 
+    def _select_reference(self, time_s: float) -> None:
+        """``auto``: apply the selection rules; on a switch, the new reference's warm
+        track becomes the estimator and the controller restarts its differentiators."""
+        assert self._selector is not None and self._tracks is not None
+        switch = self._selector.update(time_s, self._tracks.sightings())
+        if switch is None:
+            return
+        estimator = self._tracks.estimator(switch.to_sysid)
+        assert estimator is not None  # only a tracked neighbour is selected
+        self.estimator = estimator
+        track = self._tracks.tracks[switch.to_sysid]
+        self._reference_seen_s = track.last_seen_s
+        self._lost = False
+        self.controller.reset()
+        self._offset_frame.reset()
+        self.counters["reference_switches"] += 1
+        if len(self.switch_log) < MAX_SWITCHES_LOGGED:
+            self.switch_log.append(switch)
+
+    @property
+    def reference_in_use(self) -> int | None:
+        """The neighbour it keeps formation on now (None for a leader)."""
+        if self.path is not None:
+            return None
+        return self.config.reference_sysid if self._selector is None else self._selector.current
+
     def _path_time_s(self, time_s: float) -> float:
         """The leader's time along its path (``path_time_origin``)."""
         if self._path_origin_s is None:
@@ -504,7 +608,7 @@ class CompanionCore:
         nan = math.nan
         return (
             round(time_s * 1e6),
-            self.config.reference_sysid or 0,
+            self.reference_in_use or 0,
             state,
             ref_pos,
             ref_vel,
@@ -553,9 +657,31 @@ class CompanionCore:
                 if self.global_position
                 else {}
             ),
+            **self._selection_counters(),
             "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),
+        }
+
+    def _selection_counters(self) -> dict[str, object]:
+        """``auto``: the switches with their times and the tracks (nothing for ``fixed``)."""
+        if self._selector is None or self._tracks is None:
+            return {}
+        return {
+            "reference_in_use": self._selector.current,
+            "reference_switches": self.counters["reference_switches"],
+            "reference_switch_log": [
+                {
+                    "t_s": round(s.time_s, 3),
+                    "from": s.from_sysid,
+                    "to": s.to_sysid,
+                    "reason": s.reason.value,
+                }
+                for s in self.switch_log
+            ],
+            "neighbour_tracks": sorted(self._tracks.tracks),
+            "tracks_dropped": self._tracks.dropped,
+            "tracks_restarted": self._tracks.restarted,
         }
 
 

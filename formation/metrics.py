@@ -11,7 +11,11 @@ Definitions (paper Section 4, Fig. 9):
   row's time. A follower's error is its distance from the leader's *true*
   position plus the offsets along its reference chain: UAV 4 follows 3
   follows 1, so its target is ``p_1 + offset_3 + offset_4``. So a follower's
-  error measures the formation's geometry, whatever its neighbour does.
+  error measures the formation's geometry, whatever its neighbour does. An
+  offset in ``offset_frame: reference_velocity`` is turned by its reference's
+  *true* course through the same lag as the companion's (``offset_course_filter_s``,
+  companion/offsets.py): ``p_1 + R(chi_f1) offset_3 + R(chi_f3) offset_4``. The designed chain
+  counts, whatever reference ``reference_selection: auto`` has in use.
 * "Below the threshold" is strict: ``error < settle_threshold_m``; an error
   equal to the threshold is outside the band, and NaN is never below.
   ``settling_time_s`` is the time of the first sample from which the error
@@ -54,6 +58,7 @@ import numpy as np
 import numpy.typing as npt
 
 from companion.core import desired_path
+from companion.offsets import filtered_courses, rotate_by
 from formation.fault_metrics import fault_metrics
 from formation.run_records import (
     BoundValue,
@@ -119,6 +124,45 @@ def chain_offset_ned_m(scenario: Scenario, sysid: int) -> FloatArray:
     return total
 
 
+def _turns(scenario: Scenario, sysid: int) -> bool:
+    """Does any offset along the chain turn with its reference's velocity?"""
+    frames = {v.sysid: v.offset_frame for v in scenario.vehicles}
+    return any(frames[m] == "reference_velocity" for m in reference_chain(scenario, sysid)[:-1])
+
+
+def _turned_chain_target(
+    scenario: Scenario, sysid: int, truth: Truth
+) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """``(t_s, own positions, targets)`` at the steps every UAV of the chain has a row,
+    each offset turned by its reference's true velocity frame where its frame says so;
+    None if a UAV of the chain has no truth."""
+    chain = reference_chain(scenario, sysid)
+    members = [truth.vehicles.get(m) for m in chain]
+    if any(m is None for m in members):
+        return None
+    series = [m for m in members if m is not None]
+    t_s = series[0].t_s
+    for m in series[1:]:
+        t_s = np.intersect1d(t_s, m.t_s)
+    rows = [np.searchsorted(m.t_s, t_s) for m in series]
+    target = series[-1].pos_ned_m[rows[-1]].copy()
+    vehicles = {v.sysid: v for v in scenario.vehicles}
+    for k, member in enumerate(chain[:-1]):
+        entry = vehicles[member]
+        if entry.offset_frame == "ned":
+            target += np.asarray(entry.offset_ned_m, dtype=np.float64)
+            continue
+        ref = series[k + 1]
+        chi = np.array(
+            filtered_courses(
+                t_s.tolist(), ref.chi_rad[rows[k + 1]].tolist(), scenario.offset_course_filter_s
+            )
+        )
+        turned = rotate_by(entry.offset_ned_m, np.cos(chi), np.sin(chi))
+        target += np.stack(turned, axis=1)
+    return t_s, series[0].pos_ned_m[rows[0]], target
+
+
 def position_errors(scenario: Scenario, truth: Truth) -> dict[int, ErrorSeries]:
     """Each scenario UAV's error series (empty if it or its chain's leader has no truth)."""
     out = {}
@@ -132,6 +176,12 @@ def position_errors(scenario: Scenario, truth: Truth) -> dict[int, ErrorSeries]:
             assert path is not None  # the scenario refuses a leader without a path
             target = np.array([path.position_ned_m(t) for t in own.t_s.tolist()]).reshape(-1, 3)
             t_s, pos = own.t_s, own.pos_ned_m
+        elif _turns(scenario, v.sysid):
+            turned = _turned_chain_target(scenario, v.sysid, truth)
+            if turned is None:
+                out[v.sysid] = _empty_errors(v.sysid)
+                continue
+            t_s, pos, target = turned
         else:
             root = truth.vehicles.get(reference_chain(scenario, v.sysid)[-1])
             if root is None:
@@ -385,6 +435,7 @@ def _vehicle_metrics(
         "setpoints_clipped": plant.get("setpoints_clipped"),
         "status_samples": status.samples if status is not None else 0,
         "status_states": _state_counts(status),
+        **reference_use(status, scenario.dt_s),
     }
     if companion is not None and "camera_to_setpoint_us" in companion:
         entry["camera_to_setpoint_us"] = companion["camera_to_setpoint_us"]
@@ -399,6 +450,29 @@ def _setpoints_received(plant: Mapping[str, Any]) -> int | None:
     if accepted is None:
         return None
     return int(accepted) + int(plant.get("attitude_targets_accepted", 0))
+
+
+_SEEN_STATES = (int(mavlink.FORMATION_STATE_TRACKING), int(mavlink.FORMATION_STATE_LEADER))
+
+
+def reference_use(status: StatusSeries | None, dt_s: float) -> dict[str, Any]:
+    """From the companion's FORMATION_STATUS stream: seconds per reference in use (by
+    system id, as a string key), the switches between them, and the seconds its
+    reference in use was not seen (every state but TRACKING; none for a leader). A
+    sample lasts until the next one (the last: one step)."""
+    if status is None or status.samples == 0 or len(status.reference_sysid) != status.samples:
+        return {"time_per_reference_s": {}, "reference_switches": None, "time_unseen_s": None}
+    lasts = np.append(np.diff(status.t_s), dt_s)
+    refs = status.reference_sysid
+    per_reference = {
+        str(int(r)): _round(float(np.sum(lasts[refs == r]))) for r in np.unique(refs) if r != 0
+    }
+    unseen = ~np.isin(status.state, _SEEN_STATES)
+    return {
+        "time_per_reference_s": per_reference,
+        "reference_switches": int(np.count_nonzero(np.diff(refs) != 0)),
+        "time_unseen_s": _round(float(np.sum(lasts[unseen]))),
+    }
 
 
 def _state_counts(status: StatusSeries | None) -> dict[str, int]:

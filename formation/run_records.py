@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -209,6 +209,8 @@ class StatusSeries:
     solve_time_us: IntArray
     nis: FloatArray
     measurements_rejected: IntArray
+    reference_sysid: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    """The reference in use at each step (0: none, the leader)."""
 
     @property
     def samples(self) -> int:
@@ -238,6 +240,7 @@ class StatusSeries:
             solve_time_us=ints("solve_time_us"),
             nis=floats("nis"),
             measurements_rejected=ints("measurements_rejected"),
+            reference_sysid=ints("reference_sysid"),
         )
 
 

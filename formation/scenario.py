@@ -19,13 +19,17 @@ from pydantic import Field, ValidationError, model_validator
 
 from companion.config import (
     ArduPilotOutput,
+    AutoReferenceConfig,
     CompanionConfig,
     CompanionNetwork,
     ControllerConfig,
     EngagementConfig,
     EstimatorConfig,
+    FormationSlotConfig,
+    OffsetFrame,
     PathConfig,
     Px4Output,
+    ReferenceSelection,
     VehicleLimits,
     check_feedforward,
 )
@@ -65,6 +69,8 @@ class VehicleDefaults(Model):
     """The emulated ArduPlane's inner loop and parameters."""
     px4: Px4Emulation = Field(default_factory=Px4Emulation)
     """The emulated PX4's inner loop and parameters."""
+    reference_selection: ReferenceSelection = "fixed"
+    """Followers' reference selection (``vehicles[i].reference_selection`` overrides)."""
 
 
 class CompanionSettings(Model):
@@ -88,7 +94,13 @@ class VehicleEntry(Model):
     reference_sysid: SystemId | None = None
     """Followers: the neighbour this UAV keeps formation on (it must see it)."""
     offset_ned_m: Vec3 = (0.0, 0.0, 0.0)
-    """Followers: position relative to the reference, NED metres."""
+    """Followers: position relative to the reference, metres along ``offset_frame``'s
+    axes (NED by default)."""
+    offset_frame: OffsetFrame = "ned"
+    """Followers: ``ned`` (the paper's: the slot does not turn), or ``reference_velocity``
+    (x ahead, y right, z down of the reference's velocity: a wedge stays a wedge in turns)."""
+    reference_selection: ReferenceSelection | None = None
+    """Overrides ``vehicle_defaults.reference_selection``."""
     initial: InitialState
     limits: VehicleLimits | None = None
     """Overrides ``vehicle_defaults.limits``."""
@@ -171,6 +183,11 @@ class Scenario(Model):
     events: tuple[EventConfig, ...] = ()
     """Scripted camera blackouts, link outages, companion kills and restarts."""
     supervision: SupervisionConfig = Field(default_factory=SupervisionConfig)
+    auto_reference: AutoReferenceConfig = Field(default_factory=AutoReferenceConfig)
+    """Settings of ``reference_selection: auto`` (hold time, tracks)."""
+    offset_course_filter_s: float = Field(default=1.0, ge=0, le=60)
+    """``offset_frame: reference_velocity``: the lag of the reference's course that turns
+    the offsets, in the companions and in the metrics (``companion/offsets.py``), s."""
     engagement: EngagementConfig = Field(default_factory=EngagementConfig)
     companion: CompanionSettings = Field(default_factory=CompanionSettings)
 
@@ -207,11 +224,41 @@ class Scenario(Model):
         for i, v in enumerate(self.vehicles):
             _check_role(i, v, by_sysid, self.path is not None)
         _check_no_cycles(self.vehicles)
+        self._check_offset_frames()
         if any(v.role == "follower" for v in self.vehicles):
             check_feedforward(self.controller, self.estimator)
         self._check_ports()
         self._check_events(by_sysid)
         return self
+
+    def _check_offset_frames(self) -> None:
+        """``auto`` composes slots by adding offsets: one offset frame for every follower."""
+        followers = [(i, v) for i, v in enumerate(self.vehicles) if v.role == "follower"]
+        if not any(self.reference_selection(i) == "auto" for i, _ in followers):
+            return
+        first = followers[0][1].offset_frame
+        for i, v in followers:
+            if v.offset_frame != first:
+                raise ValueError(
+                    f"vehicles[{i}].offset_frame: reference_selection auto needs one "
+                    f"offset_frame for every follower ({first} and {v.offset_frame} given)"
+                )
+
+    def reference_selection(self, index: int) -> ReferenceSelection:
+        v = self.vehicles[index]
+        return v.reference_selection or self.vehicle_defaults.reference_selection
+
+    def formation_slots(self) -> tuple[FormationSlotConfig, ...]:
+        """The designed formation: every UAV's reference and offset."""
+        return tuple(
+            FormationSlotConfig(
+                sysid=v.sysid,
+                reference_sysid=v.reference_sysid,
+                offset_ned_m=v.offset_ned_m,
+                offset_frame=v.offset_frame,
+            )
+            for v in self.vehicles
+        )
 
     def _check_events(self, by_sysid: dict[int, int]) -> None:
         """Events name existing UAVs; a restart follows a kill of the same companion, and
@@ -424,6 +471,13 @@ def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> Companio
         role=v.role,
         reference_sysid=v.reference_sysid,
         offset_ned_m=v.offset_ned_m,
+        offset_frame=v.offset_frame,
+        reference_selection=scenario.reference_selection(index),
+        formation=scenario.formation_slots()
+        if scenario.reference_selection(index) == "auto"
+        else (),
+        auto_reference=scenario.auto_reference,
+        offset_course_filter_s=scenario.offset_course_filter_s,
         path=scenario.path if v.role == "leader" else None,
         control_period_s=scenario.dt_s,
         lockstep=lockstep,
