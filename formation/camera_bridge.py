@@ -506,6 +506,7 @@ class CameraBridge:
         self.counters["frames"] += 1
         self.detections["detected"] += counts.detected
         self.detections["outside_fov"] += counts.outside_fov
+        self.detections["occluded"] += counts.occluded
         self.detections["outside_range"] += counts.outside_range
         self.detections["dropped"] += counts.dropped
         n, m = len(self.ordered), len(tracks)

@@ -170,6 +170,15 @@ class VehicleConfig(Model):
     SITL's SERIAL0 on 5760 + 10 * instance); None: UDP only."""
 
 
+class OcclusionConfig(Model):
+    """Neighbours hidden behind nearer UAVs, every UAV's body a sphere (issue 13)."""
+
+    enabled: bool = False
+    """True: a neighbour covered, as its observer sees it, by a nearer UAV is not detected."""
+    body_radius_m: float = Field(default=0.5, gt=0)
+    """Radius of the sphere that stands for every UAV's body."""
+
+
 class CameraConfig(Model):
     """The camera of every UAV (paper Section 2.2, Table 1)."""
 
@@ -193,7 +202,9 @@ class CameraConfig(Model):
     range_max_m: float = Field(default=100.0, gt=0)
     """Farther neighbours are not detected."""
     dropout_probability: float = Field(default=0.0, ge=0, le=1)
-    """Probability that a detection inside the field of view and range is lost."""
+    """Probability that a detection inside the field of view and range, not occluded, is lost."""
+    occlusion: OcclusionConfig = Field(default_factory=OcclusionConfig)
+    """Nearer UAVs hiding farther ones (off by default)."""
 
     @model_validator(mode="after")
     def _range_order(self) -> CameraConfig:

@@ -562,6 +562,7 @@ class PlantCore:
         detections, counts = camera_frame(states, camera, self.rng)
         self.counters["camera_detections"] += counts.detected
         self.counters["camera_outside_fov"] += counts.outside_fov
+        self.counters["camera_occluded"] += counts.occluded
         self.counters["camera_outside_range"] += counts.outside_range
         self.counters["camera_dropped"] += counts.dropped
         time_usec = round(image_time_s * 1e6)

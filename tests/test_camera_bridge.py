@@ -161,14 +161,14 @@ def test_frames_are_the_plant_cameras_for_the_same_states_and_seed(
     assert detections["blackout"] > 0
     assert counts_of(formation.plant.counters_dict()) == {
         k: detections[k]
-        for k in ("detected", "outside_fov", "outside_range", "dropped", "blackout")
+        for k in ("detected", "outside_fov", "outside_range", "occluded", "dropped", "blackout")
     }
 
 
 def counts_of(counters: dict[str, Any]) -> dict[str, int]:
     plant = counters["plant"]
     names = {"detected": "detections", "outside_fov": "outside_fov"}
-    names |= {"outside_range": "outside_range", "dropped": "dropped"}
+    names |= {"outside_range": "outside_range", "occluded": "occluded", "dropped": "dropped"}
     names |= {"blackout": "blackout_detections"}
     return {k: plant.get(f"camera_{name}", 0) for k, name in names.items()}
 
@@ -394,6 +394,18 @@ def test_a_silent_vehicle_is_left_out_and_the_others_go_on(tmp_path: Path) -> No
     assert {(m.observer_sysid, m.detected_sysid) for m in frames} == {(1, 2), (2, 1)}
     detections = bridge.stats()["detections"]
     assert detections["not_reporting"] > 0
+
+
+def test_occluded_neighbours_are_counted(tmp_path: Path) -> None:
+    s = quiet_scenario(tmp_path, occlusion={"enabled": True})
+    links = dict.fromkeys((1, 2, 3, 4), LINK_A)
+    bridge = CameraBridge(s, links)
+    fly_line(bridge, links, 0.0, 0.0)
+    # In a line 2 m apart: each UAV sees only the next ones, which hide the others.
+    pairs = {(m.observer_sysid, m.detected_sysid) for m in packets(bridge)}
+    assert pairs == {(1, 2), (2, 1), (2, 3), (3, 2), (3, 4), (4, 3)}
+    detections = bridge.stats()["detections"]
+    assert (detections["detected"], detections["occluded"]) == (6, 6)
 
 
 def test_wall_time_base_stamps_each_observer_on_its_own_clock(tmp_path: Path) -> None:
