@@ -1,0 +1,160 @@
+"""Issue 13's flights: forward cameras, occlusion, offsets that turn with the reference and
+automatic reference selection, ``formation run`` over processes (lockstep), plus a
+tempting topology flown in memory."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from formation.inmemory import InMemoryFormation
+from formation.metrics import position_errors
+from formation.run_records import read_statuses, read_truth
+from formation.scenario import load_scenario
+from sitl_plant.records import TLOG_FILE
+from tests.support.formation_run import run_to_end
+from tests.support.scenarios import scenario_dict, write_scenario
+
+pytestmark = pytest.mark.processes
+
+SWITCHES_PER_MINUTE = 6
+""""No more than a few switches per UAV per minute"."""
+
+
+def fly(tmp: Path, name: str) -> tuple[Path, dict[str, Any]]:
+    out, code, output = run_to_end(tmp, scenario_dict(name), name, "--no-plots")
+    assert code == 0, output
+    return out, json.loads((out / "metrics.json").read_text())
+
+
+def followers(metrics: dict[str, Any]) -> list[dict[str, Any]]:
+    return [v for v in metrics["vehicles"] if v["role"] == "follower"]
+
+
+@pytest.fixture(scope="module")
+def forward(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, dict[str, Any]]]:
+    tmp = tmp_path_factory.mktemp("forward")
+    return {name: fly(tmp, name) for name in ("case3-forward", "case3-forward-auto")}
+
+
+def test_with_auto_every_uav_settles_within_10_s_and_stays(
+    forward: dict[str, tuple[Path, dict[str, Any]]],
+) -> None:
+    out, metrics = forward["case3-forward-auto"]
+    duration_min = metrics["duration_s"] / 60.0 if "duration_s" in metrics else 0.5
+    for v in followers(metrics):
+        # settling_time_s: below 1 m from then to the end.
+        assert v["settling_time_s"] is not None and v["settling_time_s"] <= 10.0, v
+        assert v["reference_switches"] <= SWITCHES_PER_MINUTE * duration_min, v
+    # Switches are counted on the wire (FORMATION_STATUS) and logged by the companion
+    # with their times; the two agree.
+    for v in followers(metrics):
+        stats = json.loads((out / f"companion-{v['sysid']}.json").read_text())
+        log = stats["reference_switch_log"]
+        assert len(log) == v["reference_switches"], v["sysid"]
+        times = [s["t_s"] for s in log]
+        assert times == sorted(times)
+        assert sum(v["time_per_reference_s"].values()) == pytest.approx(30.0, abs=0.02)
+    assert any(v["reference_switches"] > 0 for v in followers(metrics))
+
+
+def test_fixed_references_lose_uavs_that_auto_brings_back(
+    forward: dict[str, tuple[Path, dict[str, Any]]],
+) -> None:
+    """The README's comparison: with fixed references some UAVs lose their reference
+    for good (they never settle); with auto none does, and a UAV that switches flies
+    without its designated reference for part of the run."""
+    _, fixed = forward["case3-forward"]
+    _, auto = forward["case3-forward-auto"]
+    lost = [v["sysid"] for v in followers(fixed) if v["settling_time_s"] is None]
+    assert lost, "the forward camera should cost fixed references a UAV"
+    by_sysid = {v["sysid"]: v for v in followers(auto)}
+    for sysid in lost:
+        assert by_sysid[sysid]["settling_time_s"] is not None
+        assert by_sysid[sysid]["reference_switches"] >= 1
+        assert len(by_sysid[sysid]["time_per_reference_s"]) >= 2
+    for v in followers(fixed):
+        assert v["reference_switches"] == 0 and list(v["time_per_reference_s"]) == [
+            str(v["reference_sysid"])
+        ]
+
+
+def test_the_wedge_holds_through_every_turn(tmp_path: Path) -> None:
+    out, metrics = fly(tmp_path, "wedge-turn")
+    scenario = load_scenario(out / "scenario.yaml")
+    errors = position_errors(scenario, read_truth(out / "truth.csv"))
+    for v in followers(metrics):
+        e = errors[v["sysid"]]
+        after = e.t_s >= 10.0
+        assert np.mean(e.error_m[after] < 1.0) >= 0.9, v["sysid"]
+    counters = json.loads((out / "counters.json").read_text())
+    plant = counters.get("plant", counters)
+    assert plant["camera_occluded"] > 0  # UAV 4 sees the leader behind UAV 2
+    # The path turns by 90 degrees three times: the leader's course spans them.
+    leader = read_truth(out / "truth.csv").vehicles[1]
+    chi = np.degrees(leader.chi_rad)
+    assert chi.max() > 40 and chi.min() < -40
+    statuses = read_statuses(out / TLOG_FILE)
+    for sysid in range(2, 7):  # every follower's reference in use, on the wire
+        refs = set(statuses[sysid].reference_sysid.tolist())
+        assert refs and refs <= {1, 2, 3, 4, 5, 6} - {sysid}, sysid
+
+
+def test_a_uav_never_selects_one_of_its_own_followers(tmp_path: Path) -> None:
+    """UAV 2 flies 3 m ahead of the leader, so its forward camera never sees it; its own
+    follower 3 flies 3 m ahead of it, in full view, the nearest UAV it sees; UAV 4, a
+    sibling (follows the leader) of larger system id, flies in view too. UAV 2 may
+    follow neither: it stays on the leader, out of sight, and never switches."""
+    data = scenario_dict(
+        "case1",
+        duration_s=6.0,
+        camera={
+            "fov_azimuth_half_deg": 60.0,
+            "fov_elevation_half_deg": 40.0,
+            "range_min_m": 0.3,
+            "range_max_m": 30.0,
+        },
+        vehicle_defaults={"reference_selection": "auto"},
+        vehicles=[
+            {
+                "sysid": 1,
+                "role": "leader",
+                "initial": {"pos_ned_m": [0, 0, 0], "v_m_s": 1.0, "chi_deg": 45},
+            },
+            {
+                "sysid": 2,
+                "reference_sysid": 1,
+                "offset_ned_m": [2.1, 2.1, 0],
+                "initial": {"pos_ned_m": [2.1, 2.1, 0], "v_m_s": 1.0, "chi_deg": 45},
+            },
+            {
+                "sysid": 3,
+                "reference_sysid": 2,
+                "offset_ned_m": [2.1, 2.1, 0],
+                "initial": {"pos_ned_m": [4.2, 4.2, 0], "v_m_s": 1.0, "chi_deg": 45},
+            },
+            {
+                "sysid": 4,
+                "reference_sysid": 1,
+                "offset_ned_m": [5.0, 3.0, 0],
+                "initial": {"pos_ned_m": [5.0, 3.0, 0], "v_m_s": 1.0, "chi_deg": 45},
+            },
+        ],
+    )
+    scenario = load_scenario(write_scenario(tmp_path, data))
+    formation = InMemoryFormation.from_scenario(scenario)
+    seen_by_2: set[int] = set()
+    for _ in range(600):
+        formation.step()
+        core = formation.companions[1]
+        assert core.reference_in_use == 1
+        if core._tracks is not None:
+            seen_by_2 |= set(core._tracks.tracks)
+    counters = formation.companions[1].counters_dict()
+    assert counters["reference_switches"] == 0
+    assert counters["camera_other_neighbours"] > 0  # 3 and 4 were in view, not used
+    assert seen_by_2 <= {1}
