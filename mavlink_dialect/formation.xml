@@ -68,7 +68,7 @@
     <message id="45501" name="FORMATION_STATUS">
       <description>What a companion's estimator and formation controller did in one control step. Accelerations are in the paper's velocity frame: a_x along the velocity, a_y pitches (positive pitches down), a_z turns (positive turns right).</description>
       <field type="uint64_t" name="time_usec" units="us">Time of the control step (time since boot of the vehicle; simulation time in the SITL).</field>
-      <field type="uint8_t" name="reference_sysid">System id of the reference neighbour; 0 in leader mode.</field>
+      <field type="uint8_t" name="reference_sysid">System id of the reference neighbour in use (the designated one, or with automatic reference selection the one it follows now); 0 in leader mode.</field>
       <field type="uint8_t" name="state" enum="FORMATION_STATE">What the controller is doing.</field>
       <field type="float[3]" name="ref_pos_ned_m" units="m">Estimated reference position (north, east, down), offset not included.</field>
       <field type="float[3]" name="ref_vel_ned_m_s" units="m/s">Estimated reference velocity (north, east, down).</field>

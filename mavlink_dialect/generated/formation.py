@@ -17399,7 +17399,7 @@ class MAVLink(object):
         a_z turns (positive turns right).
 
         time_usec                 : Time of the control step (time since boot of the vehicle; simulation time in the SITL). [us] (type:uint64_t)
-        reference_sysid           : System id of the reference neighbour; 0 in leader mode. (type:uint8_t)
+        reference_sysid           : System id of the reference neighbour in use (the designated one, or with automatic reference selection the one it follows now); 0 in leader mode. (type:uint8_t)
         state                     : What the controller is doing. (type:uint8_t, values:FORMATION_STATE)
         ref_pos_ned_m             : Estimated reference position (north, east, down), offset not included. [m] (type:float)
         ref_vel_ned_m_s           : Estimated reference velocity (north, east, down). [m/s] (type:float)
@@ -17428,7 +17428,7 @@ class MAVLink(object):
         a_z turns (positive turns right).
 
         time_usec                 : Time of the control step (time since boot of the vehicle; simulation time in the SITL). [us] (type:uint64_t)
-        reference_sysid           : System id of the reference neighbour; 0 in leader mode. (type:uint8_t)
+        reference_sysid           : System id of the reference neighbour in use (the designated one, or with automatic reference selection the one it follows now); 0 in leader mode. (type:uint8_t)
         state                     : What the controller is doing. (type:uint8_t, values:FORMATION_STATE)
         ref_pos_ned_m             : Estimated reference position (north, east, down), offset not included. [m] (type:float)
         ref_vel_ned_m_s           : Estimated reference velocity (north, east, down). [m/s] (type:float)
