@@ -41,11 +41,48 @@ def forward(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, d
     return {name: fly(tmp, name) for name in ("case3-forward", "case3-forward-auto")}
 
 
+README_FIGURES: dict[str, dict[int, tuple[float | None, float, float, int]]] = {
+    "case3-forward": {
+        2: (1.72, 0.149739, 0.0, 0),
+        3: (2.74, 0.152845, 0.78, 0),
+        4: (None, 56.0747, 28.06, 0),
+        5: (1.81, 0.329652, 0.0, 0),
+        6: (2.9, 0.328069, 0.11, 0),
+        7: (1.84, 0.457957, 0.0, 0),
+        8: (None, 55.3244, 28.28, 0),
+    },
+    "case3-forward-auto": {
+        2: (1.72, 0.146378, 0.0, 0),
+        3: (2.74, 0.153401, 0.78, 0),
+        4: (6.93, 0.298469, 1.16, 2),
+        5: (1.81, 0.313394, 0.0, 0),
+        6: (2.9, 0.294492, 0.0, 0),
+        7: (1.84, 0.441478, 0.0, 0),
+        8: (8.93, 0.438337, 2.33, 2),
+    },
+}
+"""The README's table (lockstep, seed 0): settle s, final error m, unseen s, switches."""
+
+
+def test_the_readme_figures(forward: dict[str, tuple[Path, dict[str, Any]]]) -> None:
+    for name, figures in README_FIGURES.items():
+        vehicles = {v["sysid"]: v for v in followers(forward[name][1])}
+        for sysid, (settle_s, final_m, unseen_s, switches) in figures.items():
+            v, where = vehicles[sysid], f"{name} UAV {sysid}"
+            if settle_s is None:
+                assert v["settling_time_s"] is None, where
+            else:
+                assert v["settling_time_s"] == pytest.approx(settle_s, abs=0.011), where
+            assert v["final_error_m"] == pytest.approx(final_m, rel=1e-3), where
+            assert v["time_unseen_s"] == pytest.approx(unseen_s, abs=0.011), where
+            assert v["reference_switches"] == switches, where
+
+
 def test_with_auto_every_uav_settles_within_10_s_and_stays(
     forward: dict[str, tuple[Path, dict[str, Any]]],
 ) -> None:
     out, metrics = forward["case3-forward-auto"]
-    duration_min = metrics["duration_s"] / 60.0 if "duration_s" in metrics else 0.5
+    duration_min = load_scenario(out / "scenario.yaml").duration_s / 60.0
     for v in followers(metrics):
         # settling_time_s: below 1 m from then to the end.
         assert v["settling_time_s"] is not None and v["settling_time_s"] <= 10.0, v
