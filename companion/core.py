@@ -155,6 +155,12 @@ class CompanionCore:
             else None
         )
         self._turning_offset = config.offset_frame == "reference_velocity"
+        self._max_pending = MAX_PENDING_FRAMES * (
+            config.auto_reference.max_tracks if self.auto else 1
+        )
+        """Lockstep: with ``auto`` a frame holds a detection of every neighbour tracked."""
+        self.switch_log: list[Switch] = []
+        """``auto``: the switches, across autopilot restarts (as the counters)."""
         self._camera_skip: FrameFilter | None = (
             None
             if self.auto
@@ -210,7 +216,9 @@ class CompanionCore:
                 TRACKING_TIMEOUT_S + coast_s,
             )
         self._offset_frame = ReferenceFrameOffset(self.config.offset_course_filter_s)
-        self.switch_log: list[Switch] = []
+        self._offset_estimator: NeighbourEstimator | None = None
+        """The estimator whose course the offset filter holds: another one (a switch, a
+        track restarted after a loss) restarts the filter."""
         engagement = self.config.engagement
         self.engagement = Engagement(
             self.sysid,
@@ -364,11 +372,12 @@ class CompanionCore:
                 self.counters["camera_not_detected"] += 1
                 continue
             if self.lockstep:
-                if len(self._pending) >= MAX_PENDING_FRAMES:  # no telemetry comes to use them
+                if len(self._pending) >= self._max_pending:  # no telemetry comes to use them
                     self._pending.pop(0)
                     self.counters["camera_pending_dropped"] += 1
                 self._pending.append(msg)
-                used = True  # by the step whose telemetry comes next
+                # used by the step whose telemetry comes next (if it is the reference's)
+                used |= msg.detected_sysid == self.reference_in_use
             else:
                 used |= self._measure(msg, self._vehicle_time_s(now_s))
         if used and not self.lockstep and self.own.latest is not None:
@@ -411,8 +420,11 @@ class CompanionCore:
                 pose.pos_ned_m,
                 pose.chi_rad,
                 pose.gamma_rad,
-                keep=current,
+                protect=(current, self._selector.designated),
             )
+            if outcome is None:
+                self.counters["camera_tracks_full"] += 1
+                return False
             self.counters[f"measurements_{outcome.value}"] += 1
             if msg.detected_sysid != current:
                 return False
@@ -500,12 +512,15 @@ class CompanionCore:
             if self._turning_offset:
                 # The slot turns with the reference: its velocity is the reference's plus
                 # the offset's rate (companion/offsets.py).
+                if self._offset_estimator is not self.estimator:
+                    self._offset_frame.reset()
+                    self._offset_estimator = self.estimator
                 turned = self._offset_frame.in_ned(
                     offset,
                     ref_vel,
                     math.sqrt(max(0.0, estimate.vel_cov_trace_m2_s2)),
                     own.chi_rad,
-                    periods * self.period_s,
+                    time_s,
                 )
                 offset = turned.offset_ned_m
                 rate = turned.rate_ned_m_s
@@ -571,7 +586,6 @@ class CompanionCore:
         self._reference_seen_s = track.last_seen_s
         self._lost = False
         self.controller.reset()
-        self._offset_frame.reset()
         self.counters["reference_switches"] += 1
         if len(self.switch_log) < MAX_SWITCHES_LOGGED:
             self.switch_log.append(switch)
@@ -681,6 +695,7 @@ class CompanionCore:
             ],
             "neighbour_tracks": sorted(self._tracks.tracks),
             "tracks_dropped": self._tracks.dropped,
+            "tracks_refused": self._tracks.refused,
             "tracks_restarted": self._tracks.restarted,
         }
 

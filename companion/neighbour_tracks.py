@@ -4,14 +4,21 @@ starts from a warm estimate. Pure: measurements and times in.
 A track keeps when it was last measured and since when without a break (a gap
 above the tracking timeout breaks the run); one not measured for longer than the
 tracking timeout plus the coast time is stale and restarts from its next
-detection, as a fixed follower's estimator does once its reference is lost. At
-most ``max_tracks`` are kept: a new neighbour beyond that replaces the track
-measured longest ago, never the one ``keep`` names (the reference in use).
+detection, as a fixed follower's estimator does once its reference is lost.
+
+At most ``max_tracks`` are kept. A new neighbour beyond that takes the place of
+the track measured longest ago among those out of sight (not measured within the
+tracking timeout) and not protected (the reference in use, the designated
+reference); if every track is in sight or protected, the newcomer is refused and
+counted. So tracks in sight are never given up for another: with more candidates
+in view than ``max_tracks`` the ones tracked first stay warm, rather than each
+new detection evicting another track before it ever converges.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 
 from companion.estimator import CameraMeasurement, NeighbourEstimator, UpdateOutcome
@@ -45,7 +52,9 @@ class NeighbourTracks:
         self._stale_s = stale_after_s
         self.tracks: dict[int, Track] = {}
         self.dropped = 0
-        """Tracks given up for a new neighbour (``max_tracks``)."""
+        """Tracks out of sight given up for a new neighbour (``max_tracks``)."""
+        self.refused = 0
+        """Detections of a new neighbour refused: every track in sight or protected."""
         self.restarted = 0
         """Stale tracks restarted from a new detection."""
 
@@ -60,14 +69,16 @@ class NeighbourTracks:
         own_pos_ned_m: Vec3,
         own_chi_rad: float,
         own_gamma_rad: float,
-        keep: int,
-    ) -> UpdateOutcome:
-        """Measure ``sysid``'s track (made, or restarted if stale, first)."""
+        protect: Collection[int],
+    ) -> UpdateOutcome | None:
+        """Measure ``sysid``'s track (made, or restarted if stale, first); None when a new
+        track has no room (``max_tracks``, ``protect``: tracks never given up)."""
         time_s = measurement.image_time_s
         track = self.tracks.get(sysid)
         if track is None:
-            if len(self.tracks) >= self._max:
-                self._drop_oldest(keep)
+            if len(self.tracks) >= self._max and not self._drop_oldest(time_s, protect):
+                self.refused += 1
+                return None
             track = self.tracks[sysid] = Track(self._new())
         elif track.last_seen_s is not None and time_s - track.last_seen_s > self._stale_s:
             track.estimator = self._new()
@@ -82,11 +93,19 @@ class NeighbourTracks:
             track.range_m = measurement.range_m
         return outcome
 
-    def _drop_oldest(self, keep: int) -> None:
-        others = [(t.last_seen_s or -1e300, s) for s, t in self.tracks.items() if s != keep]
-        if others:
-            del self.tracks[min(others)[1]]
-            self.dropped += 1
+    def _drop_oldest(self, time_s: float, protect: Collection[int]) -> bool:
+        """Give up the track seen longest ago among those out of sight and not protected;
+        False if there is none."""
+        out_of_sight = [
+            (-math.inf if t.last_seen_s is None else t.last_seen_s, s)
+            for s, t in self.tracks.items()
+            if s not in protect and (t.last_seen_s is None or time_s - t.last_seen_s > self._gap_s)
+        ]
+        if not out_of_sight:
+            return False
+        del self.tracks[min(out_of_sight)[1]]
+        self.dropped += 1
+        return True
 
     def sightings(self) -> dict[int, Sighting]:
         """Every track measured at least once, for ``ReferenceSelector.update``."""

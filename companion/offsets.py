@@ -112,15 +112,19 @@ def wrap(angle_rad: float) -> float:
 class ReferenceFrameOffset:
     """One follower's offset in its reference's filtered course frame."""
 
-    __slots__ = ("_chi_f_rad", "_filter_s")
+    __slots__ = ("_chi_f_rad", "_filter_s", "_time_s")
 
     def __init__(self, course_filter_s: float) -> None:
         self._filter_s = course_filter_s
         self._chi_f_rad: float | None = None
+        self._time_s: float | None = None
 
     def reset(self) -> None:
-        """Forget the filtered course (a new reference)."""
+        """Forget the filtered course: a new reference, or a new track of it (a course
+        held from before a loss would turn the offset by where the reference was
+        heading then)."""
         self._chi_f_rad = None
+        self._time_s = None
 
     def in_ned(
         self,
@@ -128,23 +132,26 @@ class ReferenceFrameOffset:
         ref_vel_ned_m_s: Vec3,
         vel_std_m_s: float,
         own_chi_rad: float,
-        dt_s: float,
+        time_s: float,
     ) -> RotatedOffset:
-        """Advance the filter by ``dt_s`` with the reference's estimated velocity (its
-        1-sigma ``vel_std_m_s``); the offset and its rate in NED. ``own_chi_rad``, the
-        follower's own course, stands in before the reference's is known."""
+        """Advance the filter to ``time_s`` (by the time since it last took a course) with
+        the reference's estimated velocity (its 1-sigma ``vel_std_m_s``); the offset and
+        its rate in NED. ``own_chi_rad``, the follower's own course, stands in before
+        the reference's is known."""
         chi = course_of(ref_vel_ned_m_s, vel_std_m_s)
         chi_f = self._chi_f_rad
         rate: Vec3 = (0.0, 0.0, 0.0)
         if chi is not None:
-            if chi_f is None:
+            if chi_f is None or self._time_s is None:
                 chi_f = chi
             else:
                 gap = wrap(chi - chi_f)
+                dt_s = max(0.0, time_s - self._time_s)
                 chi_f = wrap(chi_f + course_filter_gain(dt_s, self._filter_s) * gap)
                 if self._filter_s > 0.0:
                     rate = offset_rate(offset_m, chi_f, wrap(chi - chi_f) / self._filter_s)
             self._chi_f_rad = chi_f
+            self._time_s = time_s
         return RotatedOffset(rotate_offset(offset_m, own_chi_rad if chi_f is None else chi_f), rate)
 
 

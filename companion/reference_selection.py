@@ -17,9 +17,15 @@ Rules (``reference_selection: auto``):
    the two slots: ``slot(own) - slot(candidate)``, so the place it flies to is the
    same.
 3. It switches back to the designated reference once that has been seen without a
-   break (no gap above the tracking timeout) for ``hold_time_s`` -- hysteresis:
-   leaving needs the coast time without it, returning needs the hold time with it,
-   so a reference at the edge of the field of view cannot make it flap.
+   break (no gap above the tracking timeout) for the hold time -- hysteresis:
+   leaving needs the coast time without it, returning needs the hold time with it.
+   The hold time doubles with each return in the last ``FLAP_WINDOW_S`` (``hold_time_s``,
+   then 2, 4, 8 and at most ``MAX_HOLD_FACTOR`` times it): a reference that keeps
+   coming into view for a little longer than the hold time and leaving it for a little
+   longer than the coast time (the edge of a field of view in a slow turn) would
+   otherwise take it back and forth every few seconds; so it stays on the
+   neighbour it sees steadily, and returns for good once the designated one is in
+   sight steadily.
 4. **Only neighbours of smaller rank are candidates.** A UAV's own followers --
    every UAV below it in the designed tree, not only its direct ones -- are deeper,
    so never candidates. And because every UAV only ever follows a UAV of smaller
@@ -27,19 +33,27 @@ Rules (``reference_selection: auto``):
    has no cycles), the formation can never end up following itself in a cycle,
    whatever each UAV happens to see. Without a radio link a UAV cannot know whom
    its neighbours follow at the moment, so this has to hold by construction. The
-   price: of two UAVs at the same depth only the lower system id may follow the
-   other.
+   price: of two UAVs at the same depth only the one with the larger system id may
+   follow the other. Candidates are also in the UAV's own tree (a scenario may fly
+   two formations, each under its own leader): a slot is only defined relative to
+   its own leader.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
 Vec3 = tuple[float, float, float]
+
+FLAP_WINDOW_S = 60.0
+"""Returns to the designated reference within this long double the next hold time."""
+MAX_HOLD_FACTOR = 16.0
+"""The hold time grows to at most this many times ``hold_time_s``."""
 
 
 class SlotSpec(NamedTuple):
@@ -62,6 +76,8 @@ class FormationGeometry:
     """Links from each UAV to the leader in the designed tree."""
     designated: Mapping[int, int | None]
     """Each UAV's designated reference."""
+    root: Mapping[int, int]
+    """The leader at the top of each UAV's tree."""
 
     @classmethod
     def from_slots(cls, specs: Iterable[SlotSpec]) -> FormationGeometry:
@@ -74,6 +90,7 @@ class FormationGeometry:
             by_sysid[spec.sysid] = spec
         slots: dict[int, Vec3] = {}
         depth: dict[int, int] = {}
+        root: dict[int, int] = {}
         for sysid in by_sysid:
             chain = [sysid]
             while (up := by_sysid[chain[-1]].reference_sysid) is not None:
@@ -88,8 +105,9 @@ class FormationGeometry:
                 x, y, z = x + o[0], y + o[1], z + o[2]
             slots[sysid] = (x, y, z)
             depth[sysid] = len(chain) - 1
+            root[sysid] = chain[-1]
         designated = {s: spec.reference_sysid for s, spec in by_sysid.items()}
-        return cls(slots, depth, designated)
+        return cls(slots, depth, designated, root)
 
     def rank(self, sysid: int) -> tuple[int, int]:
         """``(depth, sysid)``: a UAV only ever follows one of smaller rank."""
@@ -101,9 +119,9 @@ class FormationGeometry:
         return own[0] - ref[0], own[1] - ref[1], own[2] - ref[2]
 
     def candidates(self, sysid: int) -> frozenset[int]:
-        """Every UAV ``sysid`` may follow: those of smaller rank."""
-        own = self.rank(sysid)
-        return frozenset(s for s in self.slots_m if self.rank(s) < own)
+        """Every UAV ``sysid`` may follow: those of smaller rank in its own tree."""
+        own, tree = self.rank(sysid), self.root[sysid]
+        return frozenset(s for s in self.slots_m if self.rank(s) < own and self.root[s] == tree)
 
 
 class Sighting(NamedTuple):
@@ -114,7 +132,7 @@ class Sighting(NamedTuple):
     seen_since_s: float
     """Start of the unbroken run of measurements that ends at ``last_seen_s``."""
     range_m: float
-    """Its estimated range, m."""
+    """Its range at the last accepted measurement (as measured), m."""
 
 
 class SwitchReason(enum.Enum):
@@ -154,6 +172,8 @@ class ReferenceSelector:
         self._lost_after_s = tracking_timeout_s + coast_time_s
         self._hold_s = hold_time_s
         self._started_s: float | None = None
+        self._returns_s: deque[float] = deque()
+        """Times of the returns to the designated reference within ``FLAP_WINDOW_S``."""
 
     @property
     def offset_m(self) -> Vec3:
@@ -163,6 +183,12 @@ class ReferenceSelector:
     def is_candidate(self, sysid: int) -> bool:
         return sysid in self._candidates
 
+    def hold_s(self, time_s: float) -> float:
+        """The hold time now: ``hold_time_s`` doubled for each return in the window."""
+        while self._returns_s and time_s - self._returns_s[0] > FLAP_WINDOW_S:
+            self._returns_s.popleft()
+        return self._hold_s * min(MAX_HOLD_FACTOR, 2.0 ** len(self._returns_s))
+
     def update(self, time_s: float, sightings: Mapping[int, Sighting]) -> Switch | None:
         """Apply the rules at ``time_s``; the switch made, if any."""
         designated = sightings.get(self.designated)
@@ -170,8 +196,9 @@ class ReferenceSelector:
             self.current != self.designated
             and designated is not None
             and time_s - designated.last_seen_s <= self._fresh_s
-            and designated.last_seen_s - designated.seen_since_s >= self._hold_s
+            and designated.last_seen_s - designated.seen_since_s >= self.hold_s(time_s)
         ):
+            self._returns_s.append(time_s)
             return self._switch(time_s, self.designated, SwitchReason.DESIGNATED_BACK)
         if self._started_s is None:
             self._started_s = time_s
@@ -180,14 +207,16 @@ class ReferenceSelector:
         last_seen_s = self._started_s if current is None else current.last_seen_s
         if time_s - last_seen_s <= self._lost_after_s:
             return None
-        best: tuple[int, int, float] | None = None
+        best: tuple[int, int, int, float] | None = None
         chosen: int | None = None
         for sysid, sighting in sightings.items():
             if sysid == self.current or sysid not in self._candidates:
                 continue
-            if time_s - sighting.last_seen_s > self._fresh_s:
+            age_s = time_s - sighting.last_seen_s
+            if age_s > self._lost_after_s:
                 continue
             key = (
+                0 if age_s <= self._fresh_s else 1,
                 0 if sysid == self.designated else 1,
                 self.geometry.depth[sysid],
                 sighting.range_m if math.isfinite(sighting.range_m) else math.inf,

@@ -64,13 +64,13 @@ def test_a_course_only_from_a_velocity_whose_direction_is_known() -> None:
 def test_the_filter_lags_the_course_and_its_rate_is_the_lag_over_the_time_constant() -> None:
     frame = ReferenceFrameOffset(course_filter_s=1.0)
     # No trusted velocity yet: the follower's own course turns the offset, no rate.
-    first = frame.in_ned(BEHIND_RIGHT, (1.0, 0.0, 0.0), 5.0, 0.3, 0.01)
+    first = frame.in_ned(BEHIND_RIGHT, (1.0, 0.0, 0.0), 5.0, 0.3, 0.0)
     assert first.offset_ned_m == pytest.approx(rotate_offset(BEHIND_RIGHT, 0.3))
     assert first.rate_ned_m_s == (0.0, 0.0, 0.0)
     # The first trusted course is taken as it is.
-    at_north = frame.in_ned(BEHIND_RIGHT, (1.5, 0.0, 0.0), 0.01, 0.3, 0.01)
+    at_north = frame.in_ned(BEHIND_RIGHT, (1.5, 0.0, 0.0), 0.01, 0.3, 0.0)
     assert at_north.offset_ned_m == pytest.approx(rotate_offset(BEHIND_RIGHT, 0.0))
-    # A step to east: one step of 0.1 s moves the filter by 1 - exp(-0.1) of the gap.
+    # A step to east, 0.1 s later: it moves the filter by 1 - exp(-0.1) of the gap.
     turned = frame.in_ned(BEHIND_RIGHT, (0.0, 1.5, 0.0), 0.01, 0.3, 0.1)
     chi_f = (1.0 - math.exp(-0.1)) * math.pi / 2
     assert turned.offset_ned_m == pytest.approx(rotate_offset(BEHIND_RIGHT, chi_f))
@@ -78,8 +78,12 @@ def test_the_filter_lags_the_course_and_its_rate_is_the_lag_over_the_time_consta
         offset_rate(BEHIND_RIGHT, chi_f, (math.pi / 2 - chi_f) / 1.0)
     )
     # Without a trusted velocity it holds the filtered course.
-    held = frame.in_ned(BEHIND_RIGHT, (0.0, 1.5, 0.0), 10.0, 2.0, 0.1)
+    held = frame.in_ned(BEHIND_RIGHT, (0.0, 1.5, 0.0), 10.0, 2.0, 0.2)
     assert held.offset_ned_m == pytest.approx(rotate_offset(BEHIND_RIGHT, chi_f))
+    # After holding 0.5 s it moves by the whole time since the course it last took.
+    later = frame.in_ned(BEHIND_RIGHT, (0.0, 1.5, 0.0), 0.01, 2.0, 0.7)
+    chi_later = chi_f + (1.0 - math.exp(-0.6)) * (math.pi / 2 - chi_f)
+    assert later.offset_ned_m == pytest.approx(rotate_offset(BEHIND_RIGHT, chi_later))
     frame.reset()
     assert frame.in_ned(BEHIND_RIGHT, (0.0, 0.0, 0.0), 0.0, -1.0, 0.01).offset_ned_m == (
         pytest.approx(rotate_offset(BEHIND_RIGHT, -1.0))
@@ -101,6 +105,6 @@ def test_the_metrics_filter_is_the_companions() -> None:
     companion = []
     for k, c in enumerate(chi):
         vel = (math.cos(c), math.sin(c), 0.0)
-        turned = frame.in_ned((1.0, 0.0, 0.0), vel, 0.0, 0.0, 0.01 if k else 0.0)
+        turned = frame.in_ned((1.0, 0.0, 0.0), vel, 0.0, 0.0, t[k])
         companion.append(math.atan2(turned.offset_ned_m[1], turned.offset_ned_m[0]))
     assert companion == pytest.approx(filtered_courses(t, chi, 0.7), abs=1e-12)

@@ -9,7 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.estimator import CameraMeasurement, ConstantVelocityModel, NeighbourEstimator
+from companion.estimator import (
+    CameraMeasurement,
+    ConstantVelocityModel,
+    NeighbourEstimator,
+    UpdateOutcome,
+)
 from companion.neighbour_tracks import NeighbourTracks
 from companion.reference_selection import (
     FormationGeometry,
@@ -141,24 +146,53 @@ def test_returns_to_the_designated_only_after_the_hold_time_in_sight() -> None:
 
 
 def test_an_edge_of_the_view_does_not_make_it_flap() -> None:
-    """The designated reference blinks in and out (0.3 s in, 0.3 s out, as at the edge
-    of a field of view): it never stays a hold time, so after the first switch away
-    there is no other."""
+    """The designated reference is out of view at the start, then blinks: 1.2 s in view
+    (longer than the hold time), 1.2 s out (longer than timeout + coast), as at the
+    edge of a field of view in a slow turn; from 40 s it stays in view. The UAV leaves
+    it, returns once, leaves it again -- and then waits on the leader, which it sees
+    throughout, until the designated one is steadily in sight (the doubled hold)."""
     s = selector(4)
-    s.update(0.0, {})
     switches = []
     last: float | None = None
     since = 0.0
-    for k in range(1, 1000):
+    for k in range(0, 6000):
         t = k * 0.01
-        if (t % 0.6) < 0.3:  # in view: measured, a new run after a gap
+        in_view = t >= 40.0 or (t >= 1.5 and ((t - 1.5) % 2.4) < 1.2)
+        if in_view:  # measured; a new run after a gap
             if last is None or t - last > TIMEOUT_S:
                 since = t
             last = t
         sightings = {1: seen(t)} if last is None else {1: seen(t), 3: seen(last, since)}
         if (switch := s.update(t, sightings)) is not None:
             switches.append(switch)
-    assert len(switches) <= 1
+    reasons = [(w.to_sysid, w.reason) for w in switches]
+    assert reasons == [
+        (1, SwitchReason.LOST),
+        (3, SwitchReason.DESIGNATED_BACK),
+        (1, SwitchReason.LOST),
+        (3, SwitchReason.DESIGNATED_BACK),
+    ]
+    assert switches[1].time_s == pytest.approx(2.5)  # in view since 1.5, hold 1 s
+    assert switches[3].time_s == pytest.approx(41.9)  # in view from 39.9 s on, hold 2 s
+    assert s.current == 3
+
+
+def test_two_formations_never_mix() -> None:
+    """Two trees, each under its own leader: a UAV of one never follows the other's."""
+    geometry = FormationGeometry.from_slots(
+        [
+            SlotSpec(1, None, (0.0, 0.0, 0.0)),
+            SlotSpec(2, 1, (-2.0, 2.0, 0.0)),
+            SlotSpec(10, None, (0.0, 0.0, 0.0)),
+            SlotSpec(11, 10, (-2.0, 2.0, 0.0)),
+            SlotSpec(12, 11, (-2.0, 2.0, 0.0)),
+        ]
+    )
+    assert geometry.candidates(12) == {10, 11}
+    assert geometry.candidates(2) == {1}
+    s = selector(12, geometry)
+    s.update(0.0, {})
+    assert s.update(2.0, {1: seen(2.0), 2: seen(2.0)}) is None and s.current == 11
 
 
 @settings(max_examples=60, deadline=None)
@@ -214,8 +248,10 @@ def detection(t: float, range_m: float = 3.0) -> CameraMeasurement:
     return CameraMeasurement(t, range_m, 0.1, 0.0, 0.05, 0.005)
 
 
-def measure(tr: NeighbourTracks, sysid: int, t: float, keep: int = 0, range_m: float = 3.0) -> None:
-    tr.update(sysid, detection(t, range_m), (0.0, 0.0, 0.0), 0.0, 0.0, keep)
+def measure(
+    tr: NeighbourTracks, sysid: int, t: float, protect: tuple[int, ...] = (), range_m: float = 3.0
+) -> UpdateOutcome | None:
+    return tr.update(sysid, detection(t, range_m), (0.0, 0.0, 0.0), 0.0, 0.0, protect)
 
 
 def test_a_track_per_neighbour_with_its_unbroken_run() -> None:
@@ -231,14 +267,34 @@ def test_a_track_per_neighbour_with_its_unbroken_run() -> None:
     assert tr.estimator(2) is not tr.estimator(3)
 
 
-def test_at_most_max_tracks_the_longest_unseen_dropped_never_the_reference_in_use() -> None:
+def test_at_most_max_tracks_only_one_out_of_sight_and_unprotected_is_given_up() -> None:
     tr = tracks(max_tracks=2)
     measure(tr, 2, 0.0)
-    measure(tr, 3, 0.1)
-    measure(tr, 4, 0.2, keep=2)  # 2 is the oldest but in use: 3 goes
-    assert set(tr.tracks) == {2, 4} and tr.dropped == 1
-    measure(tr, 5, 0.3, keep=4)
-    assert set(tr.tracks) == {4, 5} and tr.dropped == 2
+    measure(tr, 3, 0.05)
+    # Both in sight (measured within 0.1 s): the newcomer is refused, none dropped.
+    assert measure(tr, 4, 0.1) is None
+    assert set(tr.tracks) == {2, 3} and (tr.refused, tr.dropped) == (1, 0)
+    # Both out of sight: the one seen longest ago goes.
+    assert measure(tr, 4, 0.5) is not None
+    assert set(tr.tracks) == {3, 4} and tr.dropped == 1
+    # A protected track (the reference in use, the designated one) never goes.
+    measure(tr, 5, 1.0, protect=(3,))
+    assert set(tr.tracks) == {3, 5}
+    assert measure(tr, 6, 2.0, protect=(3, 5)) is None and len(tr.tracks) == 2
+    one = tracks(max_tracks=1)
+    measure(one, 2, 0.0, protect=(2,))
+    assert measure(one, 3, 5.0, protect=(2,)) is None and set(one.tracks) == {2}
+
+
+def test_more_candidates_in_view_than_tracks_keeps_the_tracked_ones_warm() -> None:
+    tr = tracks(max_tracks=2)
+    for k in range(100):
+        for sysid in (2, 3, 4):
+            measure(tr, sysid, k * 0.01)
+    assert set(tr.tracks) == {2, 3} and tr.dropped == 0 and tr.refused == 100
+    for sysid in (2, 3):
+        estimator = tr.estimator(sysid)
+        assert estimator is not None and estimator.counters.accepted == 99
 
 
 def test_a_stale_track_restarts_from_its_next_detection() -> None:
