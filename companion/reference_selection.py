@@ -15,7 +15,10 @@ Rules (``reference_selection: auto``):
    timeout): the designated reference if it is seen, else the one of smallest
    depth, then the nearest (estimated range). The offset to it is recomposed from
    the two slots: ``slot(own) - slot(candidate)``, so the place it flies to is the
-   same.
+   same (exactly with NED offsets; with offsets in the reference's course frame,
+   when every UAV flies the same course). If it sees none, a candidate measured
+   within the coast time (its track still predicts it) is better than flying level
+   away.
 3. It switches back to the designated reference once that has been seen without a
    break (no gap above the tracking timeout) for the hold time -- hysteresis:
    leaving needs the coast time without it, returning needs the hold time with it.

@@ -7,8 +7,9 @@
 # The offsets are in each reference's velocity frame (x ahead, y right, z down):
 # the wedge stays a wedge through every turn. Forward cameras (+-60 deg azimuth,
 # +-40 deg elevation, 0.3-30 m) with occlusion: UAV 4 sees the leader behind UAV 2.
-# Automatic reference selection: a follower whose reference leaves its field of view
-# in a turn follows another neighbour ahead of it until the reference is back.
+# Automatic reference selection is on; with these slots every reference stays in its
+# follower's view through the turns, so no switch is needed (tests/test_seeing_flights.py
+# moves UAV 5's slot to the edge of its view to make it switch).
 #
 #              1              leader
 #          2   6   3          2, 3: ref 1, (-3, -2) / (-3, +2); 6: ref 1, (-4, 0)

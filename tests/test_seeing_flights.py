@@ -13,7 +13,7 @@ import pytest
 
 from formation.inmemory import InMemoryFormation
 from formation.metrics import position_errors
-from formation.run_records import read_statuses, read_truth
+from formation.run_records import read_statuses, read_truth, truth_from_rows
 from formation.scenario import load_scenario
 from sitl_plant.records import TLOG_FILE
 from tests.support.formation_run import run_to_end
@@ -191,7 +191,50 @@ def test_a_uav_never_selects_one_of_its_own_followers(tmp_path: Path) -> None:
         assert core.reference_in_use == 1
         if core._tracks is not None:
             seen_by_2 |= set(core._tracks.tracks)
-    counters = formation.companions[1].counters_dict()
+    core = formation.companions[1]
+    assert core._selector is not None
+    assert core._selector.is_candidate(1)
+    assert not core._selector.is_candidate(3) and not core._selector.is_candidate(4)
+    counters = core.counters_dict()
     assert counters["reference_switches"] == 0
     assert counters["camera_other_neighbours"] > 0  # 3 and 4 were in view, not used
     assert seen_by_2 <= {1}
+
+
+def wedge(tmp: Path, **changes: Any) -> tuple[Any, dict[int, Any], InMemoryFormation]:
+    """``wedge-turn`` with changes, flown in memory: scenario, error series, formation."""
+    scenario = load_scenario(write_scenario(tmp, scenario_dict("wedge-turn", **changes)))
+    formation = InMemoryFormation.from_scenario(scenario)
+    formation.run()
+    rows = formation.plant.truth_rows
+    return scenario, position_errors(scenario, truth_from_rows(rows)), formation
+
+
+def test_a_reference_at_the_edge_of_the_view_is_replaced_and_the_wedge_holds(
+    tmp_path: Path,
+) -> None:
+    """UAV 5's slot moved to 59 deg off its reference's nose, the edge of its +-60 deg
+    camera: in the turns 3 leaves its view, UAV 5 follows the leader on the recomposed,
+    turned offset, and returns -- and still holds its slot 90 % of the time."""
+    vehicles = scenario_dict("wedge-turn")["vehicles"]
+    vehicles[4]["offset_ned_m"] = [-1.6, 2.4, 0.0]
+    _, errors, formation = wedge(tmp_path, vehicles=vehicles)
+    e = errors[5]
+    assert np.mean(e.error_m[e.t_s >= 10.0] < 1.0) >= 0.9
+    log = formation.companions[4].counters_dict()["reference_switch_log"]
+    assert isinstance(log, list) and len(log) >= 2
+    assert {s["to"] for s in log} >= {1, 3}
+
+
+def test_a_reference_seen_again_after_a_blackout_turns_the_offset_by_its_new_course(
+    tmp_path: Path,
+) -> None:
+    """Fixed references, UAV 2's camera dark for 3 s in a turn: its track restarts when
+    the leader is seen again, and so does the course that turns its offset (a course
+    held from before the blackout sent it 7.7 m away)."""
+    events = [{"t_s": 7.0, "uav": 2, "kind": "camera_blackout", "duration_s": 3.0}]
+    defaults = {**scenario_dict("wedge-turn")["vehicle_defaults"], "reference_selection": "fixed"}
+    _, errors, _ = wedge(tmp_path, duration_s=20.0, events=events, vehicle_defaults=defaults)
+    e = errors[2]
+    assert e.error_m[-1] < 0.2
+    assert np.all(e.error_m[e.t_s >= 15.0] < 0.5)
