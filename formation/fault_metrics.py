@@ -21,6 +21,7 @@ from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from formation.run_records import StatusSeries
 from mavlink_dialect.generated import formation as mavlink
@@ -43,11 +44,18 @@ def time_in_failsafe_s(intervals: Sequence[Sequence[float | None]], t_end_s: flo
     return total
 
 
+def status_durations_s(status: StatusSeries) -> npt.NDArray[np.float64]:
+    """How long each FORMATION_STATUS stands for: until the next one, between 0 and
+    ``STATUS_GAP_CAP_S`` (in real time a companion's step time can step back a little
+    when fresh telemetry corrects its extrapolated clock: never a negative time); the
+    last one for nothing."""
+    return np.clip(np.diff(status.t_s, append=status.t_s[-1]), 0.0, STATUS_GAP_CAP_S)
+
+
 def time_in_state_s(status: StatusSeries | None, state: int) -> float:
     if status is None or status.samples == 0:
         return 0.0
-    gaps = np.minimum(np.diff(status.t_s, append=status.t_s[-1]), STATUS_GAP_CAP_S)
-    return float(np.sum(gaps[status.state == state]))
+    return float(np.sum(status_durations_s(status)[status.state == state]))
 
 
 def recovery_s(errors: ErrorSeries, end_s: float, threshold_m: float) -> float | None:

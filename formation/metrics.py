@@ -59,7 +59,7 @@ import numpy.typing as npt
 
 from companion.core import desired_path
 from companion.offsets import filtered_courses, rotate_by
-from formation.fault_metrics import fault_metrics
+from formation.fault_metrics import fault_metrics, status_durations_s
 from formation.run_records import (
     BoundValue,
     FloatArray,
@@ -452,8 +452,6 @@ def _setpoints_received(plant: Mapping[str, Any]) -> int | None:
     return int(accepted) + int(plant.get("attitude_targets_accepted", 0))
 
 
-STATUS_GAP_STEPS = 10
-"""A FORMATION_STATUS sample counts for at most this many steps."""
 _SEEN_STATES = (int(mavlink.FORMATION_STATE_TRACKING), int(mavlink.FORMATION_STATE_LEADER))
 
 
@@ -461,11 +459,11 @@ def reference_use(status: StatusSeries | None, dt_s: float) -> dict[str, Any]:
     """From the companion's FORMATION_STATUS stream: seconds per reference in use (by
     system id, as a string key), the switches between them, and the seconds its
     reference in use was not seen (every state but TRACKING; none for a leader). A
-    sample lasts until the next one, at most ``STATUS_GAP_STEPS`` steps (the last: one
-    step): a dead companion's silence counts for no reference."""
+    sample lasts as ``fault_metrics.status_durations_s`` says, the last one a step."""
     if status is None or status.samples == 0 or len(status.reference_sysid) != status.samples:
         return {"time_per_reference_s": {}, "reference_switches": None, "time_unseen_s": None}
-    lasts = np.minimum(np.append(np.diff(status.t_s), dt_s), STATUS_GAP_STEPS * dt_s)
+    lasts = status_durations_s(status)
+    lasts[-1] = dt_s
     refs = status.reference_sysid
     per_reference = {
         str(int(r)): _round(float(np.sum(lasts[refs == r]))) for r in np.unique(refs) if r != 0

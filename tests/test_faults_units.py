@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tempfile
 from pathlib import Path
@@ -324,3 +325,8 @@ def test_time_in_failsafe_and_in_companion_states() -> None:
     assert time_in_state_s(status, coasting) == pytest.approx(0.02)
     assert time_in_state_s(status, lost) == pytest.approx(0.11)
     assert math.isclose(time_in_state_s(None, lost), 0.0)
+    # Real time: a step time that steps back (fresh telemetry corrects the companion's
+    # extrapolated clock) stands for nothing, never for a negative time.
+    back = dataclasses.replace(status, t_s=np.array([0.0, 0.01, 0.005, 0.015, 0.025]))
+    assert time_in_state_s(back, coasting) == pytest.approx(0.01)
+    assert time_in_state_s(back, lost) == pytest.approx(0.02)
