@@ -40,6 +40,7 @@ import math
 from collections import Counter
 from collections.abc import Callable
 
+from companion.auto_reference import AutoReference
 from companion.config import CompanionConfig, SeriesConfig
 from companion.controller import (
     ControllerGains,
@@ -58,12 +59,10 @@ from companion.estimator import (
     NeighbourEstimator,
     UpdateOutcome,
 )
-from companion.neighbour_tracks import NeighbourTracks
 from companion.offsets import ReferenceFrameOffset
 from companion.outputs import OutputProfile, OutputStep, make_profile
 from companion.own_state import OwnStateTracker
 from companion.process_models import process_model
-from companion.reference_selection import FormationGeometry, ReferenceSelector, SlotSpec, Switch
 from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import FrameFilter, MavCodec, MavMessage
 from mavlink_dialect.framing import HEADER_LEN, payload_offset
@@ -87,8 +86,6 @@ and reorders is only out of order)."""
 TRACKING_TIMEOUT_S = 0.1
 """A reference not measured for longer than this is coasting."""
 HEARTBEAT_PERIOD_S = 1.0
-MAX_SWITCHES_LOGGED = 1000
-"""``reference_switch_log`` keeps the first this many switches (all are counted)."""
 MAX_PERIODS = 50
 """Missed control steps the differentiators catch up on (beyond, Ad ** k is ~0)."""
 NAN3 = (math.nan, math.nan, math.nan)
@@ -146,21 +143,12 @@ class CompanionCore:
         self.camera = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
         self.path = desired_path(config)
         self.auto = self.path is None and config.reference_selection == "auto"
-        """Automatic reference selection: every neighbour in sight is tracked."""
-        self._geometry = (
-            FormationGeometry.from_slots(
-                SlotSpec(s.sysid, s.reference_sysid, s.offset_ned_m) for s in config.formation
-            )
-            if self.auto
-            else None
-        )
+        """Automatic reference selection: every neighbour it may follow is tracked."""
         self._turning_offset = config.offset_frame == "reference_velocity"
         self._max_pending = MAX_PENDING_FRAMES * (
             config.auto_reference.max_tracks if self.auto else 1
         )
         """Lockstep: with ``auto`` a frame holds a detection of every neighbour tracked."""
-        self.switch_log: list[Switch] = []
-        """``auto``: the switches, across autopilot restarts (as the counters)."""
         self._camera_skip: FrameFilter | None = (
             None
             if self.auto
@@ -176,6 +164,9 @@ class CompanionCore:
             nis_gate=estimator.gate_nis,
             max_consecutive_rejections=estimator.reinit_after_rejections,
             initial_velocity_std_m_s=estimator.initial_velocity_sigma_m_s,
+        )
+        self._auto: AutoReference | None = (
+            AutoReference(config, self._new_estimator, TRACKING_TIMEOUT_S) if self.auto else None
         )
         self.global_position = config.own_state_source == "global"
         self._position_type = (
@@ -196,25 +187,10 @@ class CompanionCore:
         self.own = OwnStateTracker(home=self._home if self.global_position else None)
         self.profile: OutputProfile = make_profile(self.config)
         self.controller = FormationController(controller_gains(self.config))
-        self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+        self.estimator = self._new_estimator()
         """The estimator of the reference in use."""
-        self._selector: ReferenceSelector | None = None
-        self._tracks: NeighbourTracks | None = None
-        if self._geometry is not None:
-            coast_s = self.config.estimator.coast_time_s
-            self._selector = ReferenceSelector(
-                self.sysid,
-                self._geometry,
-                TRACKING_TIMEOUT_S,
-                coast_s,
-                self.config.auto_reference.hold_time_s,
-            )
-            self._tracks = NeighbourTracks(
-                lambda: NeighbourEstimator(self._estimator_model, self._estimator_params),
-                self.config.auto_reference.max_tracks,
-                TRACKING_TIMEOUT_S,
-                TRACKING_TIMEOUT_S + coast_s,
-            )
+        if self._auto is not None:
+            self._auto.restart()
         self._offset_frame = ReferenceFrameOffset(self.config.offset_course_filter_s)
         self._offset_estimator: NeighbourEstimator | None = None
         """The estimator whose course the offset filter holds: another one (a switch, a
@@ -250,6 +226,9 @@ class CompanionCore:
         """Leader: the vehicle time of the path's t = 0 (None: not engaged yet)."""
 
     # -- time ---------------------------------------------------------------------
+
+    def _new_estimator(self) -> NeighbourEstimator:
+        return NeighbourEstimator(self._estimator_model, self._estimator_params)
 
     def _vehicle_time_s(self, now_s: float) -> float | None:
         latest = self.own.latest
@@ -390,8 +369,8 @@ class CompanionCore:
     def _wanted(self, detected_sysid: int) -> bool:
         """Is a detection of this neighbour used: the reference's (a leader uses none); with
         ``auto``, any neighbour it may follow."""
-        if self._selector is not None:
-            return self._selector.is_candidate(detected_sysid)
+        if self._auto is not None:
+            return self._auto.wanted(detected_sysid)
         return self.path is None and detected_sysid == self.config.reference_sysid
 
     def _measure(self, msg: MavMessage, vehicle_s: float | None) -> bool:
@@ -412,26 +391,21 @@ class CompanionCore:
             float(msg.range_std_m),
             float(msg.angle_std_rad),
         )
-        if self._tracks is not None and self._selector is not None:
-            current = self._selector.current
-            outcome = self._tracks.update(
-                msg.detected_sysid,
-                measurement,
-                pose.pos_ned_m,
-                pose.chi_rad,
-                pose.gamma_rad,
-                protect=(current, self._selector.designated),
+        if self._auto is not None:
+            outcome = self._auto.measure(
+                msg.detected_sysid, measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad
             )
             if outcome is None:
                 self.counters["camera_tracks_full"] += 1
                 return False
             self.counters[f"measurements_{outcome.value}"] += 1
-            if msg.detected_sysid != current:
+            estimator = self._auto.estimator()
+            if msg.detected_sysid != self._auto.current or estimator is None:
                 return False
-            self.estimator = self._tracks.tracks[current].estimator  # restarted if stale
+            self.estimator = estimator  # a new one if its track restarted
         else:
             if self._lost:
-                self.estimator = NeighbourEstimator(self._estimator_model, self._estimator_params)
+                self.estimator = self._new_estimator()
                 self._lost = False
             outcome = self.estimator.update(
                 measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad
@@ -489,8 +463,8 @@ class CompanionCore:
         periods = 1
         if last_step_s is not None:
             periods = min(MAX_PERIODS, max(1, round((time_s - last_step_s) / self.period_s)))
-        if self._selector is not None:
-            self._select_reference(time_s)
+        if self._auto is not None:
+            self._select_reference(self._auto, time_s)
         state = self._reference_state(time_s)
         estimate: NeighbourEstimate | None = None
         output: ControlOutput | None = None
@@ -508,7 +482,7 @@ class CompanionCore:
             estimate = self.estimator.predicted(max(time_s, estimator_time))
             assert estimate is not None
             ref_pos, ref_vel = estimate.pos_ned_m, estimate.vel_ned_m_s
-            offset = self.config.offset_ned_m if self._selector is None else self._selector.offset_m
+            offset = self.config.offset_ned_m if self._auto is None else self._auto.offset_m
             if self._turning_offset:
                 # The slot turns with the reference: its velocity is the reference's plus
                 # the offset's rate (companion/offsets.py).
@@ -572,30 +546,24 @@ class CompanionCore:
         self.outgoing.append(b"".join(frames))
         self.setpoints_sent += 1
 
-    def _select_reference(self, time_s: float) -> None:
+    def _select_reference(self, auto: AutoReference, time_s: float) -> None:
         """``auto``: apply the selection rules; on a switch, the new reference's warm
         track becomes the estimator and the controller restarts its differentiators."""
-        assert self._selector is not None and self._tracks is not None
-        switch = self._selector.update(time_s, self._tracks.sightings())
-        if switch is None:
+        if auto.select(time_s) is None:
             return
-        estimator = self._tracks.estimator(switch.to_sysid)
+        estimator = auto.estimator()
         assert estimator is not None  # only a tracked neighbour is selected
         self.estimator = estimator
-        track = self._tracks.tracks[switch.to_sysid]
-        self._reference_seen_s = track.last_seen_s
+        self._reference_seen_s = auto.last_seen_s()
         self._lost = False
         self.controller.reset()
-        self.counters["reference_switches"] += 1
-        if len(self.switch_log) < MAX_SWITCHES_LOGGED:
-            self.switch_log.append(switch)
 
     @property
     def reference_in_use(self) -> int | None:
         """The neighbour it keeps formation on now (None for a leader)."""
         if self.path is not None:
             return None
-        return self.config.reference_sysid if self._selector is None else self._selector.current
+        return self.config.reference_sysid if self._auto is None else self._auto.current
 
     def _path_time_s(self, time_s: float) -> float:
         """The leader's time along its path (``path_time_origin``)."""
@@ -671,32 +639,10 @@ class CompanionCore:
                 if self.global_position
                 else {}
             ),
-            **self._selection_counters(),
+            **({} if self._auto is None else self._auto.counters()),
             "link_errors": {k.value: v for k, v in self.link.error_counts.items()},
             "camera_errors": {k.value: v for k, v in self.camera.error_counts.items()},
             **dict(sorted(self.counters.items())),
-        }
-
-    def _selection_counters(self) -> dict[str, object]:
-        """``auto``: the switches with their times and the tracks (nothing for ``fixed``)."""
-        if self._selector is None or self._tracks is None:
-            return {}
-        return {
-            "reference_in_use": self._selector.current,
-            "reference_switches": self.counters["reference_switches"],
-            "reference_switch_log": [
-                {
-                    "t_s": round(s.time_s, 3),
-                    "from": s.from_sysid,
-                    "to": s.to_sysid,
-                    "reason": s.reason.value,
-                }
-                for s in self.switch_log
-            ],
-            "neighbour_tracks": sorted(self._tracks.tracks),
-            "tracks_dropped": self._tracks.dropped,
-            "tracks_refused": self._tracks.refused,
-            "tracks_restarted": self._tracks.restarted,
         }
 
 

@@ -189,12 +189,12 @@ def test_a_uav_never_selects_one_of_its_own_followers(tmp_path: Path) -> None:
         formation.step()
         core = formation.companions[1]
         assert core.reference_in_use == 1
-        if core._tracks is not None:
-            seen_by_2 |= set(core._tracks.tracks)
+        assert core._auto is not None  # auto is on
+        seen_by_2 |= set(core._auto.tracks.tracks)
     core = formation.companions[1]
-    assert core._selector is not None
-    assert core._selector.is_candidate(1)
-    assert not core._selector.is_candidate(3) and not core._selector.is_candidate(4)
+    assert core._auto is not None
+    assert core._auto.wanted(1)
+    assert not core._auto.wanted(3) and not core._auto.wanted(4)
     counters = core.counters_dict()
     assert counters["reference_switches"] == 0
     assert counters["camera_other_neighbours"] > 0  # 3 and 4 were in view, not used
