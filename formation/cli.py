@@ -220,6 +220,19 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_INTERRUPTED if outcome.message.startswith("interrupted") else 1
 
 
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from mavlink_dialect.signing_keys import write_new_key
+
+    path = Path(args.path)
+    try:
+        write_new_key(path, hex_key=args.hex)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    form = "64 hex digits" if args.hex else "a passphrase line (MAVProxy: signing key TEXT)"
+    print(f"{path}: a fresh MAVLink 2 signing key, mode 0600, as {form}")
+    return 0
+
+
 def cmd_check(args: argparse.Namespace) -> int:
     from companion.core import desired_path
     from formation.scenario import companion_config, load_scenario
@@ -448,6 +461,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_overrides(run)
     run.set_defaults(func=cmd_run)
+
+    keygen = sub.add_parser(
+        "keygen",
+        help="write a fresh MAVLink 2 signing key file (mode 0600)",
+        epilog="exit status: 0 written, 2 not written (the file exists, or cannot be made)",
+    )
+    keygen.add_argument("path", metavar="PATH")
+    keygen.add_argument(
+        "--hex",
+        action="store_true",
+        help="64 hex digits instead of a passphrase line ('passphrase: TEXT', the key "
+        "being SHA-256 of TEXT, as MAVProxy's signing key TEXT derives it)",
+    )
+    keygen.set_defaults(func=cmd_keygen)
 
     check = sub.add_parser("check", help="validate a scenario and check its path's input bounds")
     check.add_argument("scenario", metavar="SCENARIO")

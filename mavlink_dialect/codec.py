@@ -19,11 +19,24 @@ signed links (both ways), ``MAV_IGNORE_CRC``, MAVLink 1 frames and signed
 frames on an unsigned link. There its parser is used as a pure state machine
 (``file=None``, robust parsing on) and reset after every datagram, because on
 UDP a frame never spans two datagrams.
+
+On a signed link every frame passes this module's own check first
+(``_admit_signed``), which files each refusal by cause: ``UNSIGNED`` (not
+signed and not an allowed message), ``BAD_SIGNATURE`` (signed with another key,
+or altered), ``REPLAY`` (a valid signature whose timestamp is not above the last
+accepted from its (link id, system, component) stream, or a new stream more than
+a minute behind this endpoint's own timestamp, the MAVLink rule). Only admitted
+frames reach pymavlink's parser, which checks them again and agrees. pymavlink
+alone is not enough: it records a stream's timestamp *before* it checks the
+signature, so one forged frame with a future timestamp would make every genuine
+frame of that stream an "old timestamp" from then on; here a stream's timestamp
+moves only with frames whose signature is valid.
 """
 
 from __future__ import annotations
 
 import enum
+import hashlib
 import re
 from collections import Counter
 from collections.abc import Callable
@@ -54,6 +67,10 @@ _V1_OVERHEAD = mavlink.HEADER_LEN_V1 + CHECKSUM_LEN
 _V2_OVERHEAD = HEADER_LEN + CHECKSUM_LEN
 _NEXT_MARKER = re.compile(rb"[\xfd\xfe]")
 """Where pymavlink's robust parser ends a run of garbage."""
+_NEXT_FRAME_MARKER = re.compile(rb"\xfd")
+"""Where a signed link's admission check looks for the next MAVLink 2 frame."""
+_NEW_STREAM_SLACK = 6000 * 1000
+"""A new signing stream may be this far behind (10 us units: one minute), as pymavlink."""
 
 
 class DecodeErrorKind(enum.Enum):
@@ -72,7 +89,12 @@ class DecodeErrorKind(enum.Enum):
     UNKNOWN_MESSAGE = "unknown_message"
     """A message id the formation dialect does not define (another dialect)."""
     BAD_SIGNATURE = "bad_signature"
-    """Signing is on and the frame is unsigned or signed with another key."""
+    """Signing is on and the frame is signed with another key (or altered)."""
+    UNSIGNED = "unsigned"
+    """Signing is on and the frame is not signed (nor an allowed message)."""
+    REPLAY = "replay"
+    """Signing is on and the frame's signature is valid but its timestamp is not newer
+    than the last one accepted from its stream (or a new stream is over a minute old)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -158,6 +180,8 @@ class MavCodec:
         self._last_seq: dict[tuple[int, int], int] = {}
 
     def _setup_signing(self, signing: Signing) -> None:
+        self._signing = signing
+        self._stream_timestamps: dict[tuple[int, int, int], int] = {}
         state = self._mav.signing
         state.secret_key = signing.secret_key
         state.link_id = signing.link_id
@@ -169,6 +193,18 @@ class MavCodec:
             return msg_id in allowed
 
         state.allow_unsigned_callback = allow_unsigned
+
+    @property
+    def signing_timestamp(self) -> int | None:
+        """The timestamp the next signed frame will carry (None: an unsigned link)."""
+        return int(self._mav.signing.timestamp) if self._signed_link else None
+
+    def advance_signing_timestamp(self, timestamp: int) -> None:
+        """Sign from at least ``timestamp`` on (10 us since 2015-01-01): the caller's
+        clock. Never moves it back: each signed frame must be newer than the last."""
+        if self._signed_link:
+            state = self._mav.signing
+            state.timestamp = max(int(state.timestamp), timestamp)
 
     @property
     def sequence(self) -> int:
@@ -242,7 +278,9 @@ class MavCodec:
         saves their decoding (a companion: the camera's detections of other neighbours).
         ``skip`` sees every unsigned MAVLink 2 frame of a known message id before its
         CRC is checked; it must only read the bytes. Signed links skip nothing."""
-        if self._signed_link or mavlink.MAVLINK_IGNORE_CRC:
+        if self._signed_link:
+            return self._decode_signed(datagram), 0
+        if mavlink.MAVLINK_IGNORE_CRC:
             return self._decode_with_pymavlink(datagram), 0
         data = datagram if type(datagram) is bytes else bytes(datagram)
         messages: list[MavMessage] = []
@@ -337,11 +375,93 @@ class MavCodec:
             msg = mavlink.MAVLink_bad_data(bytearray(frame), reason.message)
         self._sort(msg, messages, errors)
 
-    def _decode_with_pymavlink(self, datagram: bytes) -> Decoded:
-        """pymavlink's parser over the whole datagram: signed links, and the reference."""
+    def _decode_signed(self, datagram: bytes) -> Decoded:
+        """A signed link's datagram: each frame admitted or refused by cause, then the
+        admitted bytes through pymavlink's parser."""
+        data = datagram if type(datagram) is bytes else bytes(datagram)
+        refused: list[DecodeError] = []
+        admitted = self._admit_signed(data, refused)
+        decoded = self._decode_with_pymavlink(admitted, refused)
+        return decoded
+
+    def _admit_signed(self, data: bytes, refused: list[DecodeError]) -> bytes:
+        """The bytes of ``data`` that may reach the parser: every MAVLink 2 frame that is
+        validly signed and new, or unsigned of an allowed id; anything else that is no
+        MAVLink 2 frame (garbage, MAVLink 1, a cut frame) is passed on for pymavlink to
+        file as before. Refusals go to ``refused``."""
+        signing = self._signing
+        allowed = signing.allow_unsigned_msg_ids
+        key = signing.secret_key
+        own_timestamp = int(self._mav.signing.timestamp)
+        streams = self._stream_timestamps
+        out: list[bytes] = []
+        size = len(data)
+        start = 0
+        while start < size:
+            if data[start] != MAVLINK2_MARKER or size - start < 3:
+                found = _NEXT_FRAME_MARKER.search(data, start + 1)
+                stop = size if found is None else found.start()
+                out.append(data[start:stop])
+                start = stop
+                continue
+            flags = data[start + 2]
+            end = start + data[start + 1] + _V2_OVERHEAD
+            signed = bool(flags & IFLAG_SIGNED)
+            if signed:
+                end += SIGNATURE_LEN
+            if end > size or flags & ~IFLAG_SIGNED:
+                out.append(data[start:])  # pymavlink files it (truncated, malformed)
+                break
+            msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+            if not signed:
+                if msg_id in allowed:
+                    out.append(data[start:end])
+                else:
+                    refused.append(
+                        DecodeError(DecodeErrorKind.UNSIGNED, f"unsigned msgID {msg_id}")
+                    )
+                start = end
+                continue
+            layout = LAYOUTS.get(msg_id) or layout_of(msg_id)
+            body_end = end - SIGNATURE_LEN
+            if layout is not None and layout.checksum(data, start, body_end) != carried_checksum(
+                data, body_end
+            ):
+                out.append(data[start:end])  # a corrupted frame: pymavlink's bad CRC
+                start = end
+                continue
+            digest = hashlib.sha256(key + data[start : end - 6]).digest()[:6]
+            if digest != data[end - 6 : end]:
+                refused.append(
+                    DecodeError(DecodeErrorKind.BAD_SIGNATURE, f"bad signature msgID {msg_id}")
+                )
+                start = end
+                continue
+            timestamp = int.from_bytes(data[end - 12 : end - 6], "little")
+            stream = (data[end - 13], data[start + 5], data[start + 6])
+            last = streams.get(stream)
+            if (last is not None and timestamp <= last) or (
+                last is None and timestamp + _NEW_STREAM_SLACK < own_timestamp
+            ):
+                refused.append(
+                    DecodeError(DecodeErrorKind.REPLAY, f"old timestamp {timestamp} msgID {msg_id}")
+                )
+                start = end
+                continue
+            streams[stream] = timestamp
+            own_timestamp = max(own_timestamp, timestamp)
+            out.append(data[start:end])
+            start = end
+        return b"".join(out)
+
+    def _decode_with_pymavlink(
+        self, datagram: bytes, refused: list[DecodeError] | None = None
+    ) -> Decoded:
+        """pymavlink's parser over the whole datagram: signed links, and the reference.
+        ``refused``: errors found before (a signed link's refusals), reported first."""
         mav = self._mav
         messages: list[MavMessage] = []
-        errors: list[DecodeError] = []
+        errors: list[DecodeError] = [] if refused is None else refused
         parsed = mav.parse_buffer(datagram)
         if mav.buf_len() > 0:
             errors.append(DecodeError(DecodeErrorKind.TRUNCATED, f"{mav.buf_len()} bytes left"))

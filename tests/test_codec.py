@@ -115,15 +115,83 @@ def test_signed_frames_are_accepted_with_the_right_key() -> None:
 
 
 @pytest.mark.parametrize(
-    "sender_signing",
-    [None, Signing(OTHER_KEY, initial_timestamp=1000)],
+    ("sender_signing", "kind"),
+    [
+        (None, DecodeErrorKind.UNSIGNED),
+        (Signing(OTHER_KEY, initial_timestamp=1000), DecodeErrorKind.BAD_SIGNATURE),
+    ],
     ids=["unsigned", "wrong-key"],
 )
-def test_unsigned_or_wrongly_signed_frames_are_refused(sender_signing: Signing | None) -> None:
+def test_unsigned_or_wrongly_signed_frames_are_refused_by_cause(
+    sender_signing: Signing | None, kind: DecodeErrorKind
+) -> None:
     receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=1000))
     decoded = receiver.decode(MavCodec(1, 1, sender_signing).encode(heartbeat()))
     assert decoded.messages == []
-    assert [e.kind for e in decoded.errors] == [DecodeErrorKind.BAD_SIGNATURE]
+    assert [e.kind for e in decoded.errors] == [kind]
+    assert receiver.error_counts == {kind: 1}
+
+
+def test_a_replayed_frame_is_refused_and_newer_ones_pass() -> None:
+    sender = MavCodec(1, 1, Signing(KEY, link_id=3, initial_timestamp=10_000))
+    receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=10_000))
+    first, second = sender.encode(heartbeat()), sender.encode(heartbeat())
+    assert [m.get_type() for m in receiver.decode(first).messages] == ["HEARTBEAT"]
+    assert len(receiver.decode(second).messages) == 1
+    for old in (first, second):  # captured and sent again
+        decoded = receiver.decode(old)
+        assert decoded.messages == [] and [e.kind for e in decoded.errors] == [
+            DecodeErrorKind.REPLAY
+        ]
+    assert len(receiver.decode(sender.encode(heartbeat())).messages) == 1
+    # Streams are per (link id, system, component): another link id starts its own.
+    other_link = MavCodec(1, 1, Signing(KEY, link_id=4, initial_timestamp=10_000))
+    assert len(receiver.decode(other_link.encode(heartbeat())).messages) == 1
+
+
+def test_a_new_stream_over_a_minute_behind_is_a_replay() -> None:
+    minute = 6000 * 1000
+    receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=10 * minute))
+    stale = MavCodec(1, 1, Signing(KEY, initial_timestamp=9 * minute - 1)).encode(heartbeat())
+    fresh = MavCodec(1, 1, Signing(KEY, initial_timestamp=9 * minute + 1)).encode(heartbeat())
+    assert [e.kind for e in receiver.decode(stale).errors] == [DecodeErrorKind.REPLAY]
+    assert len(receiver.decode(fresh).messages) == 1
+
+
+def test_a_forged_frame_from_the_future_does_not_lock_out_the_genuine_sender() -> None:
+    """pymavlink alone records a stream's timestamp before checking the signature: one
+    frame with the genuine sender's ids, a wrong key and a far-future timestamp would
+    make every genuine frame after it an old timestamp."""
+    genuine = MavCodec(1, 1, Signing(KEY, link_id=0, initial_timestamp=10_000))
+    forger = MavCodec(1, 1, Signing(OTHER_KEY, link_id=0, initial_timestamp=10**12))
+    receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=10_000))
+    assert len(receiver.decode(genuine.encode(heartbeat())).messages) == 1
+    assert [e.kind for e in receiver.decode(forger.encode(heartbeat())).errors] == [
+        DecodeErrorKind.BAD_SIGNATURE
+    ]
+    assert len(receiver.decode(genuine.encode(heartbeat())).messages) == 1
+
+
+def test_a_corrupted_signed_frame_is_a_bad_crc_and_a_datagram_is_filed_frame_by_frame() -> None:
+    sender = MavCodec(1, 1, Signing(KEY, initial_timestamp=10_000))
+    receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=10_000))
+    good = sender.encode(heartbeat())
+    bad = bytearray(sender.encode(heartbeat()))
+    bad[12] ^= 0xFF  # a payload byte
+    unsigned = MavCodec(1, 1).encode(heartbeat())
+    decoded = receiver.decode(good + bytes(bad) + unsigned + sender.encode(heartbeat()))
+    assert len(decoded.messages) == 2
+    assert sorted(e.kind.value for e in decoded.errors) == ["bad_crc", "unsigned"]
+
+
+def test_signing_timestamps_follow_the_callers_clock_and_never_go_back() -> None:
+    codec = MavCodec(1, 1, Signing(KEY, initial_timestamp=500))
+    codec.advance_signing_timestamp(10_000)
+    frame = codec.encode(heartbeat())
+    assert int.from_bytes(frame[-12:-6], "little") == 10_000
+    codec.advance_signing_timestamp(20)  # never back
+    assert int.from_bytes(codec.encode(heartbeat())[-12:-6], "little") == 10_001
+    assert MavCodec(1, 1).signing_timestamp is None
 
 
 def test_allowed_unsigned_messages_pass() -> None:
