@@ -26,6 +26,7 @@ from mavlink_dialect.config_base import (
     SystemId,
     Vec3,
 )
+from mavlink_dialect.signing_keys import SigningConfig
 
 
 class Term(Model):
@@ -288,6 +289,9 @@ class CompanionConfig(Model):
     formation: tuple[FormationSlotConfig, ...] = ()
     """The designed formation, every UAV's reference and offset (``auto`` needs it)."""
     auto_reference: AutoReferenceConfig = Field(default_factory=AutoReferenceConfig)
+    signing: SigningConfig | None = None
+    """MAVLink 2 signing of its channels (the companion link, the camera stream); the
+    key is read by the runner, never stored here."""
     path: PathConfig | None = None
     """Leader: the desired trajectory."""
     control_period_s: float = Field(default=0.01, gt=0, le=1.0)

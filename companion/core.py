@@ -69,6 +69,7 @@ from mavlink_dialect.framing import HEADER_LEN, payload_offset
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
 from mavlink_dialect.setpoint import velocity_frame_to_ned
+from mavlink_dialect.signing_keys import link_signing
 from mavlink_dialect.telemetry import OwnState, time_boot_ms
 
 MSG_ID_FORMATION_STATUS = mavlink.MAVLINK_MSG_ID_FORMATION_STATUS
@@ -132,15 +133,32 @@ def desired_path(config: CompanionConfig) -> DesiredPath | None:
 
 class CompanionCore:
     def __init__(
-        self, config: CompanionConfig, solve_clock: Callable[[], float] | None = None
+        self,
+        config: CompanionConfig,
+        solve_clock: Callable[[], float] | None = None,
+        signing_key: bytes | None = None,
+        signing_timestamp0: int = 0,
     ) -> None:
+        """``signing_key``: the key of ``config.signing`` (the runner reads it);
+        ``signing_timestamp0``: the signing clock at start (10 us since 2015, the wall
+        clock's). Signed frames received move it on, as MAVLink signing asks (the
+        plant's timestamps follow its simulation time)."""
         self.config = config
         self.sysid = config.sysid
         self.lockstep = config.lockstep
         self.period_s = config.control_period_s
         self._solve_clock = solve_clock
-        self.link = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
-        self.camera = MavCodec(config.sysid, COMPANION_COMPONENT_ID)
+        signing = config.signing
+        self.link = MavCodec(
+            config.sysid,
+            COMPANION_COMPONENT_ID,
+            link_signing(signing, signing_key, "companion", signing_timestamp0),
+        )
+        self.camera = MavCodec(
+            config.sysid,
+            COMPANION_COMPONENT_ID,
+            link_signing(signing, signing_key, "camera", signing_timestamp0),
+        )
         self.path = desired_path(config)
         self.auto = self.path is None and config.reference_selection == "auto"
         """Automatic reference selection: every neighbour it may follow is tracked."""

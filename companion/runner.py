@@ -56,6 +56,7 @@ from companion.link_transport import (
 )
 from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
+from mavlink_dialect.signing_keys import signing_timestamp
 
 MAX_DATAGRAM = 65535
 
@@ -204,7 +205,18 @@ class CompanionRunner:
         self.config = config
         self.stats_path = stats_path
         self.camera: CameraSocket | None = None
-        self.core = CompanionCore(config, solve_clock=time.perf_counter)
+        key = None
+        if config.signing is not None:
+            try:
+                key = config.signing.load_key()
+            except ValueError as exc:
+                raise CompanionStartError(str(exc)) from None
+        self.core = CompanionCore(
+            config,
+            solve_clock=time.perf_counter,
+            signing_key=key,
+            signing_timestamp0=signing_timestamp(round(time.time() * 1e6)),
+        )
         try:
             self.url = link_url(config.network)
         except LinkUrlError as exc:

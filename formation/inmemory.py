@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 from companion.core import CompanionCore
 from formation.scenario import Scenario, companion_config, plant_config
+from sitl_plant.config import load_signing_keys
 from sitl_plant.core import Channel, Datagram, PlantCore
 
 
@@ -35,7 +36,8 @@ class InMemoryFormation:
     def from_scenario(
         cls, scenario: Scenario, solve_clock: Callable[[], float] | None = None
     ) -> InMemoryFormation:
-        plant = PlantCore(plant_config(scenario))
+        plant_cfg = plant_config(scenario)
+        plant = PlantCore(plant_cfg, signing_keys=load_signing_keys(plant_cfg))
         formation = cls(plant, {}, scenario, solve_clock)
         for i, v in enumerate(scenario.vehicles):
             if v.companion:
@@ -47,7 +49,8 @@ class InMemoryFormation:
     def _start_companion(self, index: int) -> None:
         sysid = self.scenario.vehicles[index].sysid
         config = companion_config(self.scenario, sysid, lockstep=True)
-        companion = CompanionCore(config, self.solve_clock)
+        key = None if config.signing is None else config.signing.load_key()
+        companion = CompanionCore(config, self.solve_clock, key)
         self.companions[index] = companion
         companion.handle_timer(0.0)  # its first HEARTBEAT introduces it to the plant
         self._to_plant(index, companion)

@@ -44,6 +44,7 @@ from mavlink_dialect.config_base import (
     SystemId,
     Vec3,
 )
+from mavlink_dialect.signing_keys import SigningConfig
 from sitl_plant.config import (
     ArduPlaneEmulation,
     CameraConfig,
@@ -71,6 +72,9 @@ class VehicleDefaults(Model):
     """The emulated PX4's inner loop and parameters."""
     reference_selection: ReferenceSelection = "fixed"
     """Followers' reference selection (``vehicles[i].reference_selection`` overrides)."""
+    signing: SigningConfig | None = None
+    """MAVLink 2 signing of every vehicle's channels (``vehicles[i].signing`` overrides);
+    None: unsigned."""
 
 
 class CompanionSettings(Model):
@@ -101,6 +105,8 @@ class VehicleEntry(Model):
     (x ahead, y right, z down of the reference's velocity: a wedge stays a wedge in turns)."""
     reference_selection: ReferenceSelection | None = None
     """Overrides ``vehicle_defaults.reference_selection``."""
+    signing: SigningConfig | None = None
+    """Overrides ``vehicle_defaults.signing`` (the whole of it)."""
     initial: InitialState
     limits: VehicleLimits | None = None
     """Overrides ``vehicle_defaults.limits``."""
@@ -243,6 +249,33 @@ class Scenario(Model):
                     f"vehicles[{i}].offset_frame: reference_selection auto needs one "
                     f"offset_frame for every follower ({first} and {v.offset_frame} given)"
                 )
+
+    def signing(self, index: int) -> SigningConfig | None:
+        return self.vehicles[index].signing or self.vehicle_defaults.signing
+
+    def check_signing_keys(self) -> None:
+        """Every signing key loads (``ConfigError`` naming the vehicle otherwise), and the
+        one ground-station link has one key: every vehicle that signs it, the same."""
+        gcs_keys: set[bytes] = set()
+        gcs_unsigned = []
+        for i, v in enumerate(self.vehicles):
+            signing = self.signing(i)
+            if signing is None:
+                gcs_unsigned.append(v.sysid)
+                continue
+            try:
+                key = signing.load_key()
+            except ValueError as exc:
+                raise ConfigError(f"{self.name}: vehicles[{i}].signing: {exc}") from None
+            if "gcs" in signing.links:
+                gcs_keys.add(key)
+            else:
+                gcs_unsigned.append(v.sysid)
+        if len(gcs_keys) > 1 or (gcs_keys and gcs_unsigned):
+            raise ConfigError(
+                f"{self.name}: signing: the ground-station link is one for every vehicle: "
+                "sign it for all of them with one key, or for none"
+            )
 
     def reference_selection(self, index: int) -> ReferenceSelection:
         v = self.vehicles[index]
@@ -408,7 +441,9 @@ def load_scenario(path: Path, overrides: dict[str, Any] | None = None) -> Scenar
     data = load_scenario_mapping(path)
     data.update(overrides or {})
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}
-    return validate(Scenario, data, str(path), given)
+    scenario = validate(Scenario, data, str(path), given)
+    scenario.check_signing_keys()
+    return scenario
 
 
 def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
@@ -440,6 +475,7 @@ def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
                 tcp=None
                 if (tcp := scenario.tcp_port(i)) is None
                 else Address(host=scenario.network.host, port=tcp),
+                signing=scenario.signing(i),
             )
         )
     return PlantConfig(
@@ -478,6 +514,7 @@ def companion_config(scenario: Scenario, sysid: int, lockstep: bool) -> Companio
         else (),
         auto_reference=scenario.auto_reference,
         offset_course_filter_s=scenario.offset_course_filter_s,
+        signing=scenario.signing(index),
         path=scenario.path if v.role == "leader" else None,
         control_period_s=scenario.dt_s,
         lockstep=lockstep,

@@ -25,8 +25,63 @@ import stat
 import string
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from mavlink_dialect.codec import Signing
+from mavlink_dialect.config_base import Model
+from mavlink_dialect.generated import formation as mavlink
 
 KEY_BYTES = 32
+SigningLink = Literal["companion", "camera", "gcs"]
+LINK_IDS: dict[str, int] = {"companion": 0, "camera": 1, "gcs": 2}
+"""The signing link id each channel's frames carry (MAVLink: one per physical link)."""
+SIGNING_EPOCH_UNIX_US = 1_420_070_400_000_000
+"""2015-01-01 00:00:00 UTC, the origin of MAVLink signing timestamps (10 us units)."""
+
+
+class SigningConfig(Model):
+    """MAVLink 2 signing of one vehicle's channels (issue 14)."""
+
+    key_file: str | None = Field(default=None, min_length=1)
+    """A file holding the key (hex, raw or 'passphrase: TEXT'), mode 0600; relative to
+    the current directory."""
+    key_env: str | None = Field(default=None, min_length=1)
+    """An environment variable holding the key (hex or 'passphrase: TEXT')."""
+    links: tuple[SigningLink, ...] = ("companion", "camera", "gcs")
+    """Channels signed both ways: the companion link, the camera stream, the ground
+    station link."""
+    accept_unsigned: tuple[str, ...] = ("HEARTBEAT", "RADIO_STATUS")
+    """Messages taken unsigned on a signed channel (harmless ones, as MAVProxy's)."""
+
+    @model_validator(mode="after")
+    def _source(self) -> SigningConfig:
+        if (self.key_file is None) == (self.key_env is None):
+            raise ValueError("give one of key_file and key_env")
+        for name in self.accept_unsigned:
+            if not hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"):
+                raise ValueError(f"accept_unsigned: {name} is no message of the dialect")
+        if len(set(self.links)) != len(self.links):
+            raise ValueError("links: a channel is named twice")
+        return self
+
+    def allow_unsigned_msg_ids(self) -> frozenset[int]:
+        return frozenset(int(getattr(mavlink, f"MAVLINK_MSG_ID_{n}")) for n in self.accept_unsigned)
+
+    def load_key(self) -> bytes:
+        """The key, from its file or variable (``ValueError``, one line, when refused)."""
+        if self.key_file is not None:
+            return load_key_file(Path(self.key_file))
+        assert self.key_env is not None
+        return load_key_env(self.key_env)
+
+
+def signing_timestamp(unix_us: int) -> int:
+    """A wall-clock (or simulated) time as a signing timestamp: 10 us since 2015."""
+    return max(0, (unix_us - SIGNING_EPOCH_UNIX_US) // 10)
+
+
 PASSPHRASE_PREFIX = "passphrase:"
 _HEX = frozenset(string.hexdigits)
 
@@ -112,3 +167,19 @@ def write_new_key(path: Path, hex_key: bool = False) -> bytes:
         out.write(text + "\n")
     os.chmod(path, 0o600)  # whatever the umask did
     return key
+
+
+def link_signing(
+    config: SigningConfig | None, key: bytes | None, link: SigningLink, initial_timestamp: int
+) -> Signing | None:
+    """The codec's signing of one channel: None when the channel is not signed."""
+    if config is None or link not in config.links:
+        return None
+    if key is None:
+        raise ValueError(f"the {link} channel is signed but no key was loaded")
+    return Signing(
+        secret_key=key,
+        link_id=LINK_IDS[link],
+        initial_timestamp=initial_timestamp,
+        allow_unsigned_msg_ids=config.allow_unsigned_msg_ids(),
+    )

@@ -22,6 +22,7 @@ from mavlink_dialect.config_base import (
     SystemId,
     Vec3,
 )
+from mavlink_dialect.signing_keys import SigningConfig
 from sitl_plant.events import EventConfig
 from sitl_plant.impairment import ImpairmentConfig
 
@@ -168,6 +169,21 @@ class VehicleConfig(Model):
     tcp: Address | None = None
     """Where the plant also serves this vehicle's companion link over TCP (as ArduPilot
     SITL's SERIAL0 on 5760 + 10 * instance); None: UDP only."""
+    signing: SigningConfig | None = None
+    """MAVLink 2 signing of this vehicle's channels; None: unsigned (issue 14)."""
+
+
+def load_signing_keys(config: PlantConfig) -> dict[int, bytes]:
+    """The signing key of every vehicle whose ``signing`` is set, by index (read from
+    its file or variable; ``ValueError`` naming the vehicle when one is refused)."""
+    keys = {}
+    for index, vehicle in enumerate(config.vehicles):
+        if vehicle.signing is not None:
+            try:
+                keys[index] = vehicle.signing.load_key()
+            except ValueError as exc:
+                raise ValueError(f"vehicle {vehicle.sysid}: {exc}") from None
+    return keys
 
 
 class OcclusionConfig(Model):

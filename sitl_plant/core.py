@@ -42,18 +42,20 @@ import enum
 import math
 import struct
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from mavlink_dialect.codec import MavCodec, MavMessage
+from mavlink_dialect.codec import MavCodec, MavMessage, Signing
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import (
     AUTOPILOT_COMPONENT_ID,
     CAMERA_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
 )
+from mavlink_dialect.signing_keys import SigningLink, link_signing, signing_timestamp
 from mavlink_dialect.telemetry import local_position_ned_fields, time_boot_ms
 from sitl_plant.camera import camera_frame
 from sitl_plant.config import PlantConfig
@@ -121,7 +123,14 @@ class Datagram:
 class PlantCore:
     """The simulated world and its autopilots."""
 
-    def __init__(self, config: PlantConfig, boot_unix_us: int = 0) -> None:
+    def __init__(
+        self,
+        config: PlantConfig,
+        boot_unix_us: int = 0,
+        signing_keys: Mapping[int, bytes] | None = None,
+    ) -> None:
+        """``signing_keys``: by vehicle index, the keys of the vehicles whose
+        ``signing`` is set (the runner loads them; the core reads no file)."""
         self.config = config
         self.dt_s = config.dt_s
         self.boot_unix_us = boot_unix_us
@@ -135,10 +144,34 @@ class PlantCore:
         self.rng = np.random.default_rng(config.seed)
         self.history = StateHistory(self.dt_s, config.camera.latency_s)
         self.history.push(0, self.state)
-        self.link_codecs = [MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID) for v in self.vehicles]
-        self.camera_codecs = [MavCodec(v.sysid, CAMERA_COMPONENT_ID) for v in self.vehicles]
-        self.gcs_codecs = [MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID) for v in self.vehicles]
-        self.gcs_decoder = MavCodec(0, 0)
+        keys = signing_keys or {}
+        t0 = signing_timestamp(boot_unix_us)
+
+        def signing(index: int, link: SigningLink) -> Signing | None:
+            return link_signing(config.vehicles[index].signing, keys.get(index), link, t0)
+
+        self.link_codecs = [
+            MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID, signing(v.index, "companion"))
+            for v in self.vehicles
+        ]
+        self.camera_codecs = [
+            MavCodec(v.sysid, CAMERA_COMPONENT_ID, signing(v.index, "camera"))
+            for v in self.vehicles
+        ]
+        self.gcs_codecs = [
+            MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID, signing(v.index, "gcs"))
+            for v in self.vehicles
+        ]
+        # One ground-station link for every vehicle: signed when theirs are (one key,
+        # the scenario checks).
+        gcs_signed = [i for i in range(n) if signing(i, "gcs") is not None]
+        self.gcs_decoder = MavCodec(0, 0, signing(gcs_signed[0], "gcs") if gcs_signed else None)
+        self._signed_codecs = [
+            c
+            for c in (*self.link_codecs, *self.camera_codecs, *self.gcs_codecs, self.gcs_decoder)
+            if c.signing_timestamp is not None
+        ]
+        """Signing timestamps follow simulation time (from the wall clock at t = 0)."""
         self.gcs_enabled = config.gcs is not None
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self._sysids = [v.sysid for v in self.vehicles]
@@ -154,7 +187,10 @@ class PlantCore:
         self.schedule = EventSchedule(config.events, [v.sysid for v in self.vehicles], self.dt_s)
         self.links = LinkLayer(config, self.schedule)
         self.predictors = [AnswerPredictor(v.sysid) for v in self.vehicles]
-        self.arrival_codecs = [MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID) for v in self.vehicles]
+        self.arrival_codecs = [
+            MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID, signing(v.index, "companion"))
+            for v in self.vehicles
+        ]
         """Impaired uplinks: what arrives is read once for the lockstep barrier, before
         the link decides its fate (this codec's error counts mean nothing)."""
         self.dead: set[int] = set()
@@ -516,6 +552,10 @@ class PlantCore:
             self.outgoing.append(Datagram(channel, index, data))
 
     def _emit_step_outputs(self) -> None:
+        if self._signed_codecs:
+            now = signing_timestamp(self.boot_unix_us + round(self.time_s * 1e6))
+            for codec in self._signed_codecs:
+                codec.advance_signing_timestamp(now)
         self._process_events()
         outbound = self.links.outbound
         for index, pipe in outbound["camera"]:

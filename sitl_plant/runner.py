@@ -35,7 +35,7 @@ from mavlink_dialect.config_base import Address
 from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 from sitl_plant.clock import LockstepGate, RealTimePacer
-from sitl_plant.config import PlantConfig
+from sitl_plant.config import PlantConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
 from sitl_plant.records import RunRecords
 from sitl_plant.tcp_link import TcpLinkError, TcpLinks
@@ -130,7 +130,11 @@ class PlantRunner:
         self.control_fd = control_fd
         """Where supervision lines come from (``formation run``'s pipe), if supervised."""
         self.control: PipeLines | None = None
-        self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6))
+        try:
+            keys = load_signing_keys(config)
+        except ValueError as exc:
+            raise PlantStartError(str(exc)) from None
+        self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6), signing_keys=keys)
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
         self.camera_to: list[tuple[str, int]] = []
         """Resolved once the companions are heard: in docker compose a companion's

@@ -1,0 +1,142 @@
+"""Issue 14: case 1 flown with MAVLink 2 signing on every channel -- in memory and over
+processes -- and what a hostile sender's frames come to."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from formation.inmemory import InMemoryFormation
+from formation.scenario import load_scenario
+from mavlink_dialect.codec import MavCodec, Signing
+from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.ports import COMPANION_COMPONENT_ID
+from mavlink_dialect.signing_keys import KEY_BYTES
+from sitl_plant.core import TRUTH_COLUMNS
+from sitl_plant.records import TLOG_FILE
+from tests.support.formation_run import run_to_end
+from tests.support.processes import FORMATION
+from tests.support.scenarios import scenario_dict, write_scenario
+
+KEY_HEX = bytes(range(KEY_BYTES)).hex()
+OTHER_KEY = bytes(range(1, KEY_BYTES + 1))
+
+
+def signed_case1(tmp: Path, **changes: Any) -> dict[str, Any]:
+    key = tmp / "fleet.key"
+    if not key.exists():
+        key.write_text(KEY_HEX + "\n")
+        key.chmod(0o600)
+    defaults = {**scenario_dict("case1")["vehicle_defaults"], "signing": {"key_file": str(key)}}
+    return scenario_dict("case1", vehicle_defaults=defaults, **changes)
+
+
+def truth_in_memory(path: Path) -> tuple[bytes, InMemoryFormation]:
+    formation = InMemoryFormation.from_scenario(load_scenario(path))
+    formation.run()
+    rows = "".join(",".join(map(str, r)) + "\n" for r in formation.plant.truth_rows)
+    return (",".join(TRUTH_COLUMNS) + "\n" + rows).encode(), formation
+
+
+def test_case1_signed_in_memory_flies_the_unsigned_truth(tmp_path: Path) -> None:
+    signed, formation = truth_in_memory(write_scenario(tmp_path, signed_case1(tmp_path)))
+    unsigned, _ = truth_in_memory(write_scenario(tmp_path, scenario_dict("case1"), "u.yaml"))
+    assert signed == unsigned
+    counters = formation.plant.counters
+    assert not [k for k in counters if "error" in k], dict(counters)
+    for companion in formation.companions.values():
+        assert companion.link.signing_timestamp is not None
+        assert companion.link.errors_total == 0 and companion.camera.errors_total == 0
+
+
+@pytest.mark.processes
+def test_case1_signed_over_processes_is_the_unsigned_run_and_its_tlog_is_signed(
+    tmp_path: Path,
+) -> None:
+    out, code, output = run_to_end(tmp_path, signed_case1(tmp_path), "signed", "--no-plots")
+    assert code == 0, output
+    reference, code, output = run_to_end(tmp_path, scenario_dict("case1"), "plain", "--no-plots")
+    assert code == 0, output
+    assert (out / "truth.csv").read_bytes() == (reference / "truth.csv").read_bytes()
+    counters = json.loads((out / "counters.json").read_text())
+    plant = counters.get("plant", counters)
+    assert not [k for k in plant if k.startswith(("link_error", "gcs_error"))], plant
+    # Every frame the plant sent is in the tlog: MAVLink 2 frames, signed.
+    tlog = (out / TLOG_FILE).read_bytes()
+    signed = unsigned = 0
+    at = 0
+    while at < len(tlog):
+        at += 8  # the tlog's time stamp
+        length, flags = tlog[at + 1], tlog[at + 2]
+        size = 12 + length + (13 if flags & 1 else 0)
+        signed += flags & 1
+        unsigned += not flags & 1
+        at += size
+    assert signed > 10_000 and unsigned == 0
+    # The key is in no file of the run.
+    for path in out.iterdir():
+        if path.is_file():
+            assert KEY_HEX.encode() not in path.read_bytes(), path.name
+            assert bytes.fromhex(KEY_HEX) not in path.read_bytes(), path.name
+
+
+def test_hostile_frames_are_refused_by_cause_and_change_nothing(tmp_path: Path) -> None:
+    """Into UAV 3's signed companion link, every step: an unsigned setpoint, one signed
+    with another key, and a replay of a genuine signed frame captured earlier -- each
+    asking for full acceleration. The truth is the undisturbed run's."""
+    path = write_scenario(tmp_path, signed_case1(tmp_path, duration_s=10.0))
+    clean, _ = truth_in_memory(path)
+    formation = InMemoryFormation.from_scenario(load_scenario(path))
+    index = 2
+    sysid = formation.scenario.vehicles[index].sysid
+    unsigned = MavCodec(sysid, COMPANION_COMPONENT_ID)
+    forger = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(OTHER_KEY, initial_timestamp=10**12))
+    captured: list[bytes] = []
+    original = formation.plant.receive_link
+
+    def capture(i: int, data: bytes) -> None:
+        if i == index and len(captured) < 50:
+            captured.append(data)
+        original(i, data)
+
+    formation.plant.receive_link = capture  # type: ignore[method-assign]
+    setpoint = mavlink.MAVLink_set_position_target_local_ned_message(
+        0, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0, 5.0, 5.0, 5.0, 0, 0
+    )
+    steps = 1000
+    for k in range(steps):
+        if k >= 100:
+            formation.plant.receive_link(index, unsigned.encode(setpoint))
+            formation.plant.receive_link(index, forger.encode(setpoint))
+            formation.plant.receive_link(index, captured[k % 50])
+        formation.step()
+    rows = "".join(",".join(map(str, r)) + "\n" for r in formation.plant.truth_rows)
+    assert (",".join(TRUTH_COLUMNS) + "\n" + rows).encode() == clean
+    counters = formation.plant.counters
+    hostile = steps - 100
+    assert counters["link_error_unsigned"] == hostile
+    assert counters["link_error_bad_signature"] == hostile
+    # A captured datagram holds several frames (the setpoint, FORMATION_STATUS, ...).
+    assert counters["link_error_replay"] >= hostile
+
+
+def test_a_bad_key_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    key = tmp_path / "fleet.key"
+    data = signed_case1(tmp_path)
+    path = write_scenario(tmp_path, data)
+    for change, expected in (
+        (lambda: key.chmod(0o644), "group or others may access it"),
+        (lambda: (key.chmod(0o600), key.write_text("nonsense\n")), "not a signing key"),
+        (key.unlink, "no such file"),
+    ):
+        change()
+        done = subprocess.run(
+            [*FORMATION, "check", str(path)], capture_output=True, text=True, check=False
+        )
+        assert done.returncode == 2, done.stdout + done.stderr
+        assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
+        assert "vehicles[0].signing" in done.stderr
