@@ -14,11 +14,12 @@ from formation.inmemory import InMemoryFormation
 from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec, Signing
 from mavlink_dialect.generated import formation as mavlink
+from mavlink_dialect.modes import MainMode
 from mavlink_dialect.ports import COMPANION_COMPONENT_ID
 from mavlink_dialect.signing_keys import KEY_BYTES
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import TLOG_FILE
-from tests.support.formation_run import run_to_end
+from tests.support.formation_run import live_formation, run_to_end
 from tests.support.processes import FORMATION
 from tests.support.scenarios import scenario_dict, write_scenario
 
@@ -140,3 +141,36 @@ def test_a_bad_key_is_one_line_and_exit_2(tmp_path: Path) -> None:
         assert done.returncode == 2, done.stdout + done.stderr
         assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
         assert "vehicles[0].signing" in done.stderr
+
+
+@pytest.mark.processes
+@pytest.mark.clients
+def test_mavproxy_commands_a_signed_vehicle_only_with_the_key(tmp_path: Path) -> None:
+    """A real-time signed case 1: MAVProxy sees the vehicles (signed telemetry reads
+    without the key), but its mode change is refused until ``signing key PASSPHRASE``
+    (MAVProxy's SHA-256 of the passphrase: the key file's 'passphrase:' form)."""
+    from tests.test_real_clients import MavProxy
+
+    key = tmp_path / "fleet.key"
+    key.write_text("passphrase: formation-test-passphrase\n")
+    key.chmod(0o600)
+    defaults = {**scenario_dict("case1")["vehicle_defaults"], "signing": {"key_file": str(key)}}
+    with live_formation(tmp_path, vehicle_defaults=defaults) as live:
+        proxy = MavProxy(live.gcs_port, tmp_path / "mavproxy.log")
+        try:
+            proxy.expect(lambda line: "Detected vehicle 4:1 " in line, 60, "vehicle 4")
+            proxy.send("vehicle 4")
+            proxy.expect(lambda line: "Set vehicle 4" in line, 20, "vehicle 4 selected")
+            proxy.send(f"mode {int(MainMode.POSCTL)}")
+            with pytest.raises(AssertionError, match="did not show"):
+                proxy.expect(lambda line: "DO_SET_MODE" in line, 8, "an answer, unsigned")
+            proxy.send("signing key formation-test-passphrase")
+            proxy.expect(lambda line: "Setup signing key" in line, 20, "the key set")
+            proxy.send(f"mode {int(MainMode.POSCTL)}")
+            proxy.expect(lambda line: "DO_SET_MODE: ACCEPTED" in line, 20, "the signed command")
+            proxy.expect(lambda line: "AP: Mode: POSCTL" in line, 20, "the announcement")
+        finally:
+            proxy.stop()
+    counters = json.loads((live.run_dir / "counters.json").read_text())
+    plant = counters.get("plant", counters)
+    assert plant.get("gcs_error_unsigned", 0) >= 1, plant
