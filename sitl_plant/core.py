@@ -316,7 +316,10 @@ class PlantCore:
 
     def receive_link(self, index: int, data: bytes) -> int:
         """A datagram on vehicle ``index``'s companion link; returns its valid message count
-        (as it arrived: the uplink may still lose or delay it)."""
+        (as it arrived: the uplink may still lose or delay it) -- on a signed link its
+        validly signed ones only: the runner takes the sender for the companion's address
+        when this is not 0, and an unsigned HEARTBEAT (accepted on a signed link) from
+        anyone must not take the companion's telemetry away."""
         if index in self.dead:
             self.counters["uplink_from_dead_companion"] += 1
             return 0
@@ -340,6 +343,7 @@ class PlantCore:
         self.uplink_answered[index] = True
         for msg in answers:
             self._answer(index, int(msg.time_boot_ms))
+        arrived = self._authenticated(index, arrived)
         if arrived:
             self._opened(index)
         if _from_vehicle_system(arrived, vehicle.sysid):
@@ -348,6 +352,14 @@ class PlantCore:
         for delivered in pipe.deliver(self.time_s):
             self._deliver_link(index, delivered)
         return len(arrived)
+
+    def _authenticated(self, index: int, messages: list[MavMessage]) -> list[MavMessage]:
+        """What may speak for the companion: every valid message on an unsigned link, the
+        signed ones on a signed link (an allowed unsigned HEARTBEAT is applied, but makes
+        no one the companion)."""
+        if self.link_codecs[index].signing_timestamp is None:
+            return messages
+        return [m for m in messages if m.get_signed()]
 
     def _deliver_inbound(self) -> None:
         """Datagrams from companions and the station that are due at this step."""
@@ -368,11 +380,12 @@ class PlantCore:
         for msg in decoded.messages:
             self.tlog.append(self._stamp + msg.get_msgbuf())
             self._handle_from_companion(vehicle, msg)
-        if decoded.messages:
+        speaking = self._authenticated(index, decoded.messages)
+        if speaking:
             self._opened(index)
-        if self._hearing(index) and _from_vehicle_system(decoded.messages, vehicle.sysid):
+        if self._hearing(index) and _from_vehicle_system(speaking, vehicle.sysid):
             self._heard(index)
-        return len(decoded.messages)
+        return len(speaking)
 
     def _opened(self, index: int) -> None:
         if self.link_open[index]:

@@ -37,6 +37,7 @@ from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
+from sitl_plant.peer_policy import CompanionAddress
 from sitl_plant.records import RunRecords
 from sitl_plant.tcp_link import TcpLinkError, TcpLinks
 
@@ -140,12 +141,25 @@ class PlantRunner:
         """Resolved once the companions are heard: in docker compose a companion's
         name resolves only once its container runs."""
         self.gcs_to = _resolve(config.gcs) if config.gcs else None
-        self.counters = {"send_errors": 0, "receive_errors": 0, "datagrams_from_dead_companions": 0}
+        self.counters = {
+            "send_errors": 0,
+            "receive_errors": 0,
+            "datagrams_from_dead_companions": 0,
+            "link_datagrams_from_other_senders": 0,
+        }
         self._given_up: set[int] = set()
         """Restarted companions not heard in time: no longer waited for."""
         self.rejoin_waits_s: list[float] = []
         """Wall time of each lockstep wait for a restarted companion (its process start)."""
         self._dead_peers: dict[int, tuple[str, int] | None] = {}
+        self.companion_addresses = [
+            CompanionAddress(
+                signed=v.signing is not None and "companion" in v.signing.links,
+                silence_s=v.setpoint_timeout_s,
+            )
+            for v in config.vehicles
+        ]
+        """Whom each vehicle's UDP link takes for its companion (sitl_plant/peer_policy.py)."""
         """Where each dead companion sent from: a restarted one sends from elsewhere."""
         self.tcp: TcpLinks | None = None
 
@@ -357,6 +371,7 @@ class PlantRunner:
     def _mute_dead(self, index: int) -> None:
         """What a dead companion still sends, until its SIGKILL lands, is not the new one's."""
         self._dead_peers[index] = self.peers[index]
+        self.companion_addresses[index].forget()
         if self.tcp is not None:
             self.tcp.companion_died(index)
 
@@ -376,7 +391,12 @@ class PlantRunner:
                 if addr == self._dead_peers.get(index):
                     self.counters["datagrams_from_dead_companions"] += 1
                     continue  # still talking until its SIGKILL lands: never the new one
+                address = self.companion_addresses[index]
+                if not address.admits(addr, core.time_s):
+                    self.counters["link_datagrams_from_other_senders"] += 1
+                    continue
                 if core.receive_link(index, data):
+                    address.heard(addr, core.time_s)
                     self.peers[index] = addr
             else:
                 core.receive_gcs(data)

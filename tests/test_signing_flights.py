@@ -4,7 +4,9 @@ processes -- and what a hostile sender's frames come to."""
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -174,3 +176,95 @@ def test_mavproxy_commands_a_signed_vehicle_only_with_the_key(tmp_path: Path) ->
     counters = json.loads((live.run_dir / "counters.json").read_text())
     plant = counters.get("plant", counters)
     assert plant.get("gcs_error_unsigned", 0) >= 1, plant
+
+
+def _setpoint(sysid: int) -> Any:
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        0, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0, 5.0, -5.0, 5.0, 0, 0
+    )
+
+
+@pytest.mark.processes
+def test_a_hostile_sender_is_refused_by_cause_while_a_signed_real_time_run_flies_on(
+    tmp_path: Path,
+) -> None:
+    """Against UAV 3's link of a running signed real-time case 1, from another socket on
+    loopback: 10,000 unsigned setpoints, 10,000 signed with another key, 1,000 signed
+    with the fleet's key but stamped before the run (what a capture replayed later
+    carries), ten frames a datagram. None is applied: the formation's RMS is within
+    10 % of an undisturbed run's; each is counted by its cause; the run completes."""
+    duration = 20.0
+    data = signed_case1(tmp_path, duration_s=duration)
+    key = bytes.fromhex(KEY_HEX)
+    (tmp_path / "quiet").mkdir()
+    (tmp_path / "attacked").mkdir()
+    with live_formation(tmp_path / "quiet", duration_s=duration, **_without(data)) as quiet:
+        assert quiet.process.wait(120) == 0
+    quiet_rms = json.loads((quiet.run_dir / "metrics.json").read_text())[
+        "formation_rms_error_last_10s_m"
+    ]
+    with live_formation(tmp_path / "attacked", duration_s=duration, **_without(data)) as live:
+        sysid, port = 3, live.link_base_port + 2
+        replayer = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(key, initial_timestamp=1000))
+        forger = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(OTHER_KEY, initial_timestamp=1))
+        plain = MavCodec(sysid, COMPANION_COMPONENT_ID)
+        replays = [replayer.encode(_setpoint(sysid)) for _ in range(1000)]
+        time.sleep(3.0)  # the formation flies
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hostile:
+            for batch in range(1000):
+                hostile.sendto(
+                    b"".join(plain.encode(_setpoint(sysid)) for _ in range(10)), ("127.0.0.1", port)
+                )
+                hostile.sendto(
+                    b"".join(forger.encode(_setpoint(sysid)) for _ in range(10)),
+                    ("127.0.0.1", port),
+                )
+                if batch % 10 == 0:
+                    at = batch // 10 * 10
+                    hostile.sendto(b"".join(replays[at : at + 10]), ("127.0.0.1", port))
+                if batch % 100 == 99:
+                    time.sleep(0.05)  # no faster than a socket buffer drains
+        assert live.process.wait(120) == 0
+    metrics = json.loads((live.run_dir / "metrics.json").read_text())
+    assert metrics["formation_rms_error_last_10s_m"] <= 1.1 * quiet_rms, (metrics, quiet_rms)
+    counters = json.loads((live.run_dir / "counters.json").read_text())
+    plant = counters.get("plant", counters)
+    assert plant["link_error_unsigned"] == 10_000
+    assert plant["link_error_bad_signature"] == 10_000
+    assert plant["link_error_replay"] == 1_000
+
+
+def _without(data: dict[str, Any]) -> dict[str, Any]:
+    """``live_formation``'s changes: the scenario's keys but its duration (given apart)."""
+    return {k: v for k, v in data.items() if k not in ("duration_s", "name")}
+
+
+@pytest.mark.processes
+def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path) -> None:
+    """Unsigned real-time case 1: another socket on loopback sends valid setpoints to
+    UAV 3's link, as its companion would. They are refused (the companion speaks from
+    its own address and is never silent for the setpoint timeout) and counted; the
+    formation flies as an undisturbed one."""
+    duration = 15.0
+    (tmp_path / "quiet").mkdir()
+    (tmp_path / "attacked").mkdir()
+    with live_formation(tmp_path / "quiet", duration_s=duration) as quiet:
+        assert quiet.process.wait(120) == 0
+    quiet_rms = json.loads((quiet.run_dir / "metrics.json").read_text())[
+        "formation_rms_error_last_10s_m"
+    ]
+    with live_formation(tmp_path / "attacked", duration_s=duration) as live:
+        sysid, port = 3, live.link_base_port + 2
+        codec = MavCodec(sysid, COMPANION_COMPONENT_ID)
+        time.sleep(3.0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hostile:
+            for batch in range(500):
+                frames = b"".join(codec.encode(_setpoint(sysid)) for _ in range(10))
+                hostile.sendto(frames, ("127.0.0.1", port))
+                if batch % 100 == 99:
+                    time.sleep(0.05)
+        assert live.process.wait(120) == 0
+    metrics = json.loads((live.run_dir / "metrics.json").read_text())
+    assert metrics["formation_rms_error_last_10s_m"] <= 1.1 * quiet_rms, (metrics, quiet_rms)
+    runner = json.loads((live.run_dir / "counters.json").read_text())["runner"]
+    assert runner["link_datagrams_from_other_senders"] == 500
