@@ -56,7 +56,7 @@ from companion.link_transport import (
 )
 from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
-from mavlink_dialect.signing_keys import signing_timestamp
+from mavlink_dialect.signing_keys import exposure_warning, signing_timestamp
 
 MAX_DATAGRAM = 65535
 
@@ -242,6 +242,15 @@ class CompanionRunner:
     def open(self) -> None:
         """Bind the camera socket and open the link (CompanionStartError if either fails)."""
         net = self.config.network
+        warning = exposure_warning(
+            f"UAV {self.config.sysid}'s companion",
+            "camera socket",
+            net.camera_listen.host,
+            self.config.signing,
+            "camera",
+        )
+        if warning:
+            print(f"formation companion: {warning}", file=sys.stderr, flush=True)
         camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         camera.setblocking(False)
         try:

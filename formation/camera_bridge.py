@@ -99,6 +99,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -111,6 +112,7 @@ from mavlink_dialect.config_base import HomeConfig
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, CAMERA_COMPONENT_ID
+from mavlink_dialect.signing_keys import link_signing
 from sitl_plant.camera import camera_frame
 from sitl_plant.events import EventSchedule
 
@@ -233,10 +235,16 @@ class CameraBridge:
         seed: int | None = None,
         speak_first: frozenset[str] = frozenset(),
         position: PositionSource = "global",
+        signing_keys: Mapping[int, bytes] | None = None,
+        signing_timestamp0: int = 0,
     ) -> None:
         """``links``: each observed vehicle's system id -> the link it reports on;
         ``speak_first``: the links whose vehicles get heartbeats before they are heard;
-        ``position``: positions from GLOBAL_POSITION_INT, or LOCAL_POSITION_NED."""
+        ``position``: positions from GLOBAL_POSITION_INT, or LOCAL_POSITION_NED;
+        ``signing_keys``: by system id, the keys of the vehicles whose scenario
+        ``signing`` covers the camera channel (their companions take signed camera
+        packets only); ``signing_timestamp0``: the signing clock at start (the wall
+        clock's, 10 us since 2015)."""
         self.speak_first = speak_first
         self.position_message = _POSITION_MESSAGE[position]
         self.streams = (_POSITION_ID[position], mavlink.MAVLINK_MSG_ID_ATTITUDE)
@@ -259,7 +267,15 @@ class CameraBridge:
         self.ordered = sorted(self.tracks.values(), key=lambda t: t.index)
         self.decoders = {link: MavCodec(0, 0) for link in sorted(set(links.values()))}
         self.link_codecs = {s: MavCodec(s, CAMERA_COMPONENT_ID) for s in self.tracks}
-        self.camera_codecs = {s: MavCodec(s, CAMERA_COMPONENT_ID) for s in self.tracks}
+        keys = signing_keys or {}
+        self.camera_codecs = {
+            s: MavCodec(
+                s,
+                CAMERA_COMPONENT_ID,
+                link_signing(scenario.signing(t.index), keys.get(s), "camera", signing_timestamp0),
+            )
+            for s, t in self.tracks.items()
+        }
         self.addresses = {
             s: (scenario.camera_host(t.index), scenario.camera_port(t.index))
             for s, t in self.tracks.items()

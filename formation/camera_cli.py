@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -80,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from formation.camera_bridge import CameraBridge
     from formation.camera_runner import CameraRunner, CameraStartError, parse_link_url
     from formation.scenario import load_scenario
+    from mavlink_dialect.signing_keys import signing_timestamp
 
     if args.seed is not None and args.seed < 0:
         raise ConfigError("--seed: must be >= 0")
@@ -92,7 +94,21 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--vehicle {sysid}: {args.scenario} has no UAV {sysid}") from None
     urls = [parse_link_url(url) for url in sorted(set(links.values()))]
     speak_first = frozenset(url.text for url in urls if url.kind == "udpout")
-    bridge = CameraBridge(scenario, links, args.time_base, args.seed, speak_first, args.position)
+    keys = {}
+    for sysid in links:
+        signing = scenario.signing(scenario.index_of(sysid))
+        if signing is not None and "camera" in signing.links:
+            keys[sysid] = signing.load_key()  # it loaded with the scenario: no error here
+    bridge = CameraBridge(
+        scenario,
+        links,
+        args.time_base,
+        args.seed,
+        speak_first,
+        args.position,
+        signing_keys=keys,
+        signing_timestamp0=signing_timestamp(round(time.time() * 1e6)),
+    )
     stats = Path(args.stats) if args.stats else None
     try:
         return CameraRunner(bridge, urls, stats).run()

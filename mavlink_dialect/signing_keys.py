@@ -77,6 +77,23 @@ class SigningConfig(Model):
         return load_key_env(self.key_env)
 
 
+def is_loopback(host: str) -> bool:
+    """Does ``host`` name this machine only (127.0.0.0/8, ::1, localhost)?"""
+    return host in ("localhost", "::1") or host.startswith("127.")
+
+
+def exposure_warning(
+    who: str, what: str, host: str, signing: SigningConfig | None, link: SigningLink
+) -> str | None:
+    """The one-line warning for an endpoint bound beyond loopback without signing."""
+    if is_loopback(host) or (signing is not None and link in signing.links):
+        return None
+    return (
+        f"warning: {who}'s {what} binds {host} unsigned: anyone who reaches it can "
+        f"{'command the vehicle' if link == 'companion' else 'feed it'} (see signing)"
+    )
+
+
 def signing_timestamp(unix_us: int) -> int:
     """A wall-clock (or simulated) time as a signing timestamp: 10 us since 2015."""
     return max(0, (unix_us - SIGNING_EPOCH_UNIX_US) // 10)

@@ -34,6 +34,7 @@ from typing import TextIO
 from mavlink_dialect.config_base import Address
 from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
+from mavlink_dialect.signing_keys import exposure_warning
 from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
@@ -164,6 +165,16 @@ class PlantRunner:
         self.tcp: TcpLinks | None = None
 
     def run(self) -> int:
+        for vehicle in self.config.vehicles:
+            binds = [("link", vehicle.link.host)]
+            if vehicle.tcp is not None:
+                binds.append(("TCP link", vehicle.tcp.host))
+            for what, host in binds:
+                warning = exposure_warning(
+                    f"UAV {vehicle.sysid}", what, host, vehicle.signing, "companion"
+                )
+                if warning:
+                    print(f"formation plant: {warning}", file=sys.stderr, flush=True)
         sockets = _Sockets(
             links=[],
             camera=_udp_socket(None),

@@ -268,3 +268,22 @@ def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path
     assert metrics["formation_rms_error_last_10s_m"] <= 1.1 * quiet_rms, (metrics, quiet_rms)
     runner = json.loads((live.run_dir / "counters.json").read_text())["runner"]
     assert runner["link_datagrams_from_other_senders"] == 500
+
+
+def test_formation_camera_signs_the_camera_packets_of_a_signed_camera_channel(
+    tmp_path: Path,
+) -> None:
+    from formation.camera_bridge import CameraBridge
+
+    scenario = load_scenario(write_scenario(tmp_path, signed_case1(tmp_path)))
+    key = bytes.fromhex(KEY_HEX)
+    links = {1: "udp:127.0.0.1:1", 2: "udp:127.0.0.1:1"}
+    bridge = CameraBridge(scenario, links, signing_keys={1: key, 2: key}, signing_timestamp0=5)
+    frame = bridge.camera_codecs[2].encode(mavlink.MAVLink_heartbeat_message(0, 0, 0, 0, 0, 3))
+    assert frame[2] & 1  # signed
+    companion = MavCodec(2, COMPANION_COMPONENT_ID, Signing(key, initial_timestamp=5))
+    assert len(companion.decode(frame).messages) == 1
+    unsigned = CameraBridge(
+        load_scenario(write_scenario(tmp_path, scenario_dict("case1"), "u.yaml")), links
+    )
+    assert unsigned.camera_codecs[2].signing_timestamp is None

@@ -11,6 +11,9 @@ from pathlib import Path
 import pytest
 
 from mavlink_dialect.signing_keys import (
+    SigningConfig,
+    exposure_warning,
+    is_loopback,
     load_key_env,
     load_key_file,
     parse_key,
@@ -101,3 +104,28 @@ def test_formation_keygen_writes_a_key_and_refuses_an_existing_file(tmp_path: Pa
     assert again.returncode == 2
     assert again.stderr.strip().count("\n") == 0 and "exists" in again.stderr
     assert load_key_file(path) == key
+
+
+def test_an_endpoint_beyond_loopback_without_signing_is_warned_of_in_one_line() -> None:
+    signed = SigningConfig(key_env="K", links=("companion",))
+    assert is_loopback("127.0.0.1") and is_loopback("127.3.2.1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("10.0.0.5")
+    assert exposure_warning("UAV 3", "link", "127.0.0.1", None, "companion") is None
+    assert exposure_warning("UAV 3", "link", "0.0.0.0", signed, "companion") is None
+    warning = exposure_warning("UAV 3", "link", "0.0.0.0", None, "companion")
+    assert warning is not None and "\n" not in warning
+    assert "UAV 3's link binds 0.0.0.0 unsigned" in warning and "command" in warning
+    # Signing only the companion link leaves the camera socket exposed.
+    assert exposure_warning("c", "camera socket", "0.0.0.0", signed, "camera") is not None
+
+
+def test_a_signing_configuration_names_one_key_source_and_known_messages() -> None:
+    with pytest.raises(ValueError, match="one of key_file and key_env"):
+        SigningConfig()
+    with pytest.raises(ValueError, match="one of key_file and key_env"):
+        SigningConfig(key_file="a", key_env="B")
+    with pytest.raises(ValueError, match="NOT_A_MESSAGE is no message"):
+        SigningConfig(key_env="K", accept_unsigned=("NOT_A_MESSAGE",))
+    with pytest.raises(ValueError, match="named twice"):
+        SigningConfig(key_env="K", links=("gcs", "gcs"))
+    assert SigningConfig(key_env="K").allow_unsigned_msg_ids() == {0, 109}
