@@ -159,6 +159,7 @@ class CompanionCore:
             COMPANION_COMPONENT_ID,
             link_signing(signing, signing_key, "camera", signing_timestamp0),
         )
+        self._link_signed = self.link.signing_timestamp is not None
         self.path = desired_path(config)
         self.auto = self.path is None and config.reference_selection == "auto"
         """Automatic reference selection: every neighbour it may follow is tracked."""
@@ -329,6 +330,10 @@ class CompanionCore:
                 self.own.on_attitude(msg)
                 self._telemetry_now_s = now_s
             elif msg_type == "HEARTBEAT":
+                if self._link_signed and not msg.get_signed():
+                    # Accepted unsigned (a peer's presence), but no autopilot's state.
+                    self.counters["link_unsigned_heartbeats_ignored"] += 1
+                    continue
                 self.engagement.on_heartbeat(msg)
                 if self.own.latest is None:
                     self.outgoing.extend(map(self.link.encode, self.engagement.before_telemetry()))

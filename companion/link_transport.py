@@ -156,7 +156,8 @@ class UdpOutLink(LinkTransport):
         self.to = _resolve(url)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
-        self.sock.bind(("0.0.0.0", 0))
+        # Loopback for an autopilot on this machine: nothing else may reach the socket.
+        self.sock.bind(("127.0.0.1" if self.to[0].startswith("127.") else "0.0.0.0", 0))
         self._registration = (self.sock.fileno(), select.POLLIN)
 
     def poll_registration(self) -> tuple[int, int] | None:

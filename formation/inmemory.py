@@ -50,7 +50,8 @@ class InMemoryFormation:
         sysid = self.scenario.vehicles[index].sysid
         config = companion_config(self.scenario, sysid, lockstep=True)
         key = None if config.signing is None else config.signing.load_key()
-        companion = CompanionCore(config, self.solve_clock, key)
+        # Its signing clock starts at the plant's, as a process's starts at the wall clock.
+        companion = CompanionCore(config, self.solve_clock, key, self.plant.signing_now())
         self.companions[index] = companion
         companion.handle_timer(0.0)  # its first HEARTBEAT introduces it to the plant
         self._to_plant(index, companion)

@@ -20,17 +20,21 @@ frames on an unsigned link. There its parser is used as a pure state machine
 (``file=None``, robust parsing on) and reset after every datagram, because on
 UDP a frame never spans two datagrams.
 
-On a signed link every frame passes this module's own check first
-(``_admit_signed``), which files each refusal by cause: ``UNSIGNED`` (not
-signed and not an allowed message), ``BAD_SIGNATURE`` (signed with another key,
-or altered), ``REPLAY`` (a valid signature whose timestamp is not above the last
+On a signed link this module checks every frame itself (``_decode_signed``)
+and files each refusal by cause: ``UNSIGNED`` (not signed and not an allowed
+message; a MAVLink 1 frame), ``BAD_SIGNATURE`` (signed with another key, or
+altered), ``REPLAY`` (a valid signature whose timestamp is not above the last
 accepted from its (link id, system, component) stream, or a new stream more than
-a minute behind this endpoint's own timestamp, the MAVLink rule). Only admitted
-frames reach pymavlink's parser, which checks them again and agrees. pymavlink
-alone is not enough: it records a stream's timestamp *before* it checks the
-signature, so one forged frame with a future timestamp would make every genuine
-frame of that stream an "old timestamp" from then on; here a stream's timestamp
-moves only with frames whose signature is valid.
+a minute behind this endpoint's own timestamp, the MAVLink rule; or a frame
+validly signed for another channel -- another link id -- or carrying this
+endpoint's own ids, or a refused system's). Only admitted frames are decoded,
+one at a time, by a pymavlink parser that holds no key. pymavlink's own check
+is not used: it records a stream's timestamp *before* it checks the signature,
+so one forged frame with a future timestamp -- alone, or behind bytes that make
+its parser resynchronise -- would make every genuine frame of that stream an
+"old timestamp" from then on; here a stream's timestamp moves only with frames
+whose signature is valid, and the endpoint's own timestamp with them (as
+pymavlink's does).
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ import hashlib
 import re
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from mavlink_dialect.framing import (
@@ -67,8 +71,6 @@ _V1_OVERHEAD = mavlink.HEADER_LEN_V1 + CHECKSUM_LEN
 _V2_OVERHEAD = HEADER_LEN + CHECKSUM_LEN
 _NEXT_MARKER = re.compile(rb"[\xfd\xfe]")
 """Where pymavlink's robust parser ends a run of garbage."""
-_NEXT_FRAME_MARKER = re.compile(rb"\xfd")
-"""Where a signed link's admission check looks for the next MAVLink 2 frame."""
 _NEW_STREAM_SLACK = 6000 * 1000
 """A new signing stream may be this far behind (10 us units: one minute), as pymavlink."""
 
@@ -124,11 +126,17 @@ class Signing:
     2015-01-01 00:00:00 UTC); the runner derives it from its clock.
     """
 
-    secret_key: bytes
+    secret_key: bytes = field(repr=False)
     link_id: int = 0
     initial_timestamp: int = 0
     allow_unsigned_msg_ids: frozenset[int] = frozenset()
     """Message ids accepted without a valid signature (e.g. RADIO_STATUS)."""
+    peer_link_id: int | None = None
+    """Frames must carry this link id (the channel's: a validly signed frame captured on
+    another channel is a replay here); None: any."""
+    refused_systems: frozenset[int] = frozenset()
+    """Frames from these system ids are refused as replays (on a ground-station channel,
+    the vehicles': their frames never come in there)."""
 
     def __post_init__(self) -> None:
         if len(self.secret_key) != 32:
@@ -182,6 +190,12 @@ class MavCodec:
     def _setup_signing(self, signing: Signing) -> None:
         self._signing = signing
         self._stream_timestamps: dict[tuple[int, int, int], int] = {}
+        self._reader = mavlink.MAVLink(
+            None, srcSystem=self.system_id, srcComponent=self.component_id
+        )
+        """Decodes the frames ``_decode_signed`` admitted: no key, so pymavlink checks no
+        signature and keeps no stream state of its own (it would record a stream's
+        timestamp before checking the signature)."""
         state = self._mav.signing
         state.secret_key = signing.secret_key
         state.link_id = signing.link_id
@@ -375,93 +389,125 @@ class MavCodec:
             msg = mavlink.MAVLink_bad_data(bytearray(frame), reason.message)
         self._sort(msg, messages, errors)
 
-    def _decode_signed(self, datagram: bytes) -> Decoded:
-        """A signed link's datagram: each frame admitted or refused by cause, then the
-        admitted bytes through pymavlink's parser."""
-        data = datagram if type(datagram) is bytes else bytes(datagram)
-        refused: list[DecodeError] = []
-        admitted = self._admit_signed(data, refused)
-        decoded = self._decode_with_pymavlink(admitted, refused)
-        return decoded
+    def forget_stream(self, link_id: int, system_id: int, component_id: int) -> None:
+        """A peer is gone for good (its process died): its successor starts a new stream,
+        whatever the timestamps of the dead one's last frames."""
+        if self._signed_link:
+            self._stream_timestamps.pop((link_id, system_id, component_id), None)
 
-    def _admit_signed(self, data: bytes, refused: list[DecodeError]) -> bytes:
-        """The bytes of ``data`` that may reach the parser: every MAVLink 2 frame that is
-        validly signed and new, or unsigned of an allowed id; anything else that is no
-        MAVLink 2 frame (garbage, MAVLink 1, a cut frame) is passed on for pymavlink to
-        file as before. Refusals go to ``refused``."""
+    def _decode_signed(self, datagram: bytes) -> Decoded:
+        """A signed link's datagram, frame by frame: each one admitted (and decoded) or
+        refused and filed by cause; nothing else of it is looked at."""
+        data = datagram if type(datagram) is bytes else bytes(datagram)
         signing = self._signing
         allowed = signing.allow_unsigned_msg_ids
         key = signing.secret_key
-        own_timestamp = int(self._mav.signing.timestamp)
+        peer_link_id = signing.peer_link_id
+        refused_systems = signing.refused_systems
+        own = (self.system_id, self.component_id)
+        state = self._mav.signing
         streams = self._stream_timestamps
-        out: list[bytes] = []
+        messages: list[MavMessage] = []
+        errors: list[DecodeError] = []
+
+        def refuse(kind: DecodeErrorKind, detail: str) -> None:
+            errors.append(DecodeError(kind, detail))
+
         size = len(data)
         start = 0
         while start < size:
-            if data[start] != MAVLINK2_MARKER or size - start < 3:
-                found = _NEXT_FRAME_MARKER.search(data, start + 1)
-                stop = size if found is None else found.start()
-                out.append(data[start:stop])
-                start = stop
+            marker = data[start]
+            if marker == MAVLINK1_MARKER and size - start >= 3:
+                end = start + data[start + 1] + _V1_OVERHEAD
+                if end > size:
+                    break
+                refuse(DecodeErrorKind.UNSIGNED, "a MAVLink 1 frame (never signed)")
+                start = end
+                continue
+            if marker != MAVLINK2_MARKER or size - start < 3:
+                if marker in (MAVLINK1_MARKER, MAVLINK2_MARKER):
+                    break  # a cut header: truncated
+                found = _NEXT_MARKER.search(data, start + 1)
+                start = size if found is None else found.start()
+                refuse(DecodeErrorKind.BAD_PREFIX, "Bad prefix")
                 continue
             flags = data[start + 2]
-            end = start + data[start + 1] + _V2_OVERHEAD
             signed = bool(flags & IFLAG_SIGNED)
-            if signed:
-                end += SIGNATURE_LEN
-            if end > size or flags & ~IFLAG_SIGNED:
-                out.append(data[start:])  # pymavlink files it (truncated, malformed)
+            end = start + data[start + 1] + _V2_OVERHEAD + (SIGNATURE_LEN if signed else 0)
+            if end > size:
                 break
             msg_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+            frame_start, start = start, end
+            if flags & ~IFLAG_SIGNED:
+                refuse(DecodeErrorKind.MALFORMED, f"invalid incompat_flags 0x{flags:x}")
+                continue
             if not signed:
                 if msg_id in allowed:
-                    out.append(data[start:end])
+                    self._read_admitted(data[frame_start:end], False, messages, errors)
                 else:
-                    refused.append(
-                        DecodeError(DecodeErrorKind.UNSIGNED, f"unsigned msgID {msg_id}")
-                    )
-                start = end
+                    refuse(DecodeErrorKind.UNSIGNED, f"unsigned msgID {msg_id}")
                 continue
             layout = LAYOUTS.get(msg_id) or layout_of(msg_id)
             body_end = end - SIGNATURE_LEN
-            if layout is not None and layout.checksum(data, start, body_end) != carried_checksum(
-                data, body_end
-            ):
-                out.append(data[start:end])  # a corrupted frame: pymavlink's bad CRC
-                start = end
+            if layout is None:
+                refuse(DecodeErrorKind.UNKNOWN_MESSAGE, f"UNKNOWN_{msg_id}")
                 continue
-            digest = hashlib.sha256(key + data[start : end - 6]).digest()[:6]
-            if digest != data[end - 6 : end]:
-                refused.append(
-                    DecodeError(DecodeErrorKind.BAD_SIGNATURE, f"bad signature msgID {msg_id}")
-                )
-                start = end
+            if layout.checksum(data, frame_start, body_end) != carried_checksum(data, body_end):
+                refuse(DecodeErrorKind.BAD_CRC, f"invalid MAVLink CRC in msgID {msg_id}")
+                continue
+            if (
+                hashlib.sha256(key + data[frame_start : end - 6]).digest()[:6]
+                != data[end - 6 : end]
+            ):
+                refuse(DecodeErrorKind.BAD_SIGNATURE, f"bad signature msgID {msg_id}")
+                continue
+            link_id, source = data[end - 13], (data[frame_start + 5], data[frame_start + 6])
+            if (
+                (peer_link_id is not None and link_id != peer_link_id)
+                or source == own
+                or source[0] in refused_systems
+            ):
+                # Validly signed, but not for this channel: captured elsewhere, or this
+                # endpoint's own frame sent back.
+                refuse(DecodeErrorKind.REPLAY, f"link {link_id} source {source} msgID {msg_id}")
                 continue
             timestamp = int.from_bytes(data[end - 12 : end - 6], "little")
-            stream = (data[end - 13], data[start + 5], data[start + 6])
+            stream = (link_id, *source)
             last = streams.get(stream)
             if (last is not None and timestamp <= last) or (
-                last is None and timestamp + _NEW_STREAM_SLACK < own_timestamp
+                last is None and timestamp + _NEW_STREAM_SLACK < int(state.timestamp)
             ):
-                refused.append(
-                    DecodeError(DecodeErrorKind.REPLAY, f"old timestamp {timestamp} msgID {msg_id}")
-                )
-                start = end
+                refuse(DecodeErrorKind.REPLAY, f"old timestamp {timestamp} msgID {msg_id}")
                 continue
             streams[stream] = timestamp
-            own_timestamp = max(own_timestamp, timestamp)
-            out.append(data[start:end])
-            start = end
-        return b"".join(out)
+            state.timestamp = max(int(state.timestamp), timestamp)
+            self._read_admitted(data[frame_start:end], True, messages, errors)
+        if start < size:
+            errors.insert(0, DecodeError(DecodeErrorKind.TRUNCATED, f"{size - start} bytes left"))
+        self.messages_received += len(messages)
+        for error in errors:
+            self.error_counts[error.kind] += 1
+        return Decoded(messages, errors)
 
-    def _decode_with_pymavlink(
-        self, datagram: bytes, refused: list[DecodeError] | None = None
-    ) -> Decoded:
-        """pymavlink's parser over the whole datagram: signed links, and the reference.
-        ``refused``: errors found before (a signed link's refusals), reported first."""
+    def _read_admitted(
+        self, frame: bytes, signed: bool, messages: list[MavMessage], errors: list[DecodeError]
+    ) -> None:
+        """Decode an admitted frame; ``signed``: its signature was checked here (the
+        key-less reader cannot say so itself: ``get_signed()`` tells the plant that the
+        frame speaks for the key's holder)."""
+        try:
+            msg = self._reader.decode(bytearray(frame))
+        except mavlink.MAVError as reason:
+            errors.append(DecodeError(DecodeErrorKind.MALFORMED, str(reason.message)))
+            return
+        msg._signed = signed
+        self._sort(msg, messages, errors)
+
+    def _decode_with_pymavlink(self, datagram: bytes) -> Decoded:
+        """pymavlink's parser over the whole datagram: the reference, and MAV_IGNORE_CRC."""
         mav = self._mav
         messages: list[MavMessage] = []
-        errors: list[DecodeError] = [] if refused is None else refused
+        errors: list[DecodeError] = []
         parsed = mav.parse_buffer(datagram)
         if mav.buf_len() > 0:
             errors.append(DecodeError(DecodeErrorKind.TRUNCATED, f"{mav.buf_len()} bytes left"))

@@ -37,6 +37,9 @@ KEY_BYTES = 32
 SigningLink = Literal["companion", "camera", "gcs"]
 LINK_IDS: dict[str, int] = {"companion": 0, "camera": 1, "gcs": 2}
 """The signing link id each channel's frames carry (MAVLink: one per physical link)."""
+HARMLESS_UNSIGNED = ("HEARTBEAT", "RADIO_STATUS")
+"""What ``accept_unsigned`` may list: messages nothing acts on (MAVProxy takes RADIO and
+RADIO_STATUS unsigned; RADIO is not in common.xml)."""
 SIGNING_EPOCH_UNIX_US = 1_420_070_400_000_000
 """2015-01-01 00:00:00 UTC, the origin of MAVLink signing timestamps (10 us units)."""
 
@@ -53,15 +56,20 @@ class SigningConfig(Model):
     """Channels signed both ways: the companion link, the camera stream, the ground
     station link."""
     accept_unsigned: tuple[str, ...] = ("HEARTBEAT", "RADIO_STATUS")
-    """Messages taken unsigned on a signed channel (harmless ones, as MAVProxy's)."""
+    """Messages taken unsigned on a signed channel: only harmless ones
+    (``HARMLESS_UNSIGNED``); an unsigned HEARTBEAT is read as a peer's presence, never as
+    its vehicle's state."""
 
     @model_validator(mode="after")
     def _source(self) -> SigningConfig:
         if (self.key_file is None) == (self.key_env is None):
             raise ValueError("give one of key_file and key_env")
         for name in self.accept_unsigned:
-            if not hasattr(mavlink, f"MAVLINK_MSG_ID_{name}"):
-                raise ValueError(f"accept_unsigned: {name} is no message of the dialect")
+            if name not in HARMLESS_UNSIGNED:
+                raise ValueError(
+                    f"accept_unsigned: {name} is not one of {', '.join(HARMLESS_UNSIGNED)} "
+                    "(anything else unsigned would be acted on)"
+                )
         if len(set(self.links)) != len(self.links):
             raise ValueError("links: a channel is named twice")
         return self
@@ -187,9 +195,15 @@ def write_new_key(path: Path, hex_key: bool = False) -> bytes:
 
 
 def link_signing(
-    config: SigningConfig | None, key: bytes | None, link: SigningLink, initial_timestamp: int
+    config: SigningConfig | None,
+    key: bytes | None,
+    link: SigningLink,
+    initial_timestamp: int,
+    refused_systems: frozenset[int] = frozenset(),
 ) -> Signing | None:
-    """The codec's signing of one channel: None when the channel is not signed."""
+    """The codec's signing of one channel: None when the channel is not signed. Frames of
+    the companion and camera channels must carry their channel's link id (both ends are
+    this project's); a ground station picks its own."""
     if config is None or link not in config.links:
         return None
     if key is None:
@@ -199,4 +213,6 @@ def link_signing(
         link_id=LINK_IDS[link],
         initial_timestamp=initial_timestamp,
         allow_unsigned_msg_ids=config.allow_unsigned_msg_ids(),
+        peer_link_id=None if link == "gcs" else LINK_IDS[link],
+        refused_systems=refused_systems,
     )

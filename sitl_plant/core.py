@@ -42,7 +42,7 @@ import enum
 import math
 import struct
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,7 +55,13 @@ from mavlink_dialect.ports import (
     CAMERA_COMPONENT_ID,
     COMPANION_COMPONENT_ID,
 )
-from mavlink_dialect.signing_keys import SigningLink, link_signing, signing_timestamp
+from mavlink_dialect.signing_keys import (
+    LINK_IDS,
+    SIGNING_EPOCH_UNIX_US,
+    SigningLink,
+    link_signing,
+    signing_timestamp,
+)
 from mavlink_dialect.telemetry import local_position_ned_fields, time_boot_ms
 from sitl_plant.camera import camera_frame
 from sitl_plant.config import PlantConfig
@@ -128,9 +134,13 @@ class PlantCore:
         config: PlantConfig,
         boot_unix_us: int = 0,
         signing_keys: Mapping[int, bytes] | None = None,
+        signing_clock_us: Callable[[], int] | None = None,
     ) -> None:
         """``signing_keys``: by vehicle index, the keys of the vehicles whose
-        ``signing`` is set (the runner loads them; the core reads no file)."""
+        ``signing`` is set (the runner loads them; the core reads no file).
+        ``signing_clock_us``: the wall clock (unix us) its signing timestamps follow, as
+        companions' and ground stations' do; None: simulation time from
+        ``boot_unix_us`` (the in-memory formation)."""
         self.config = config
         self.dt_s = config.dt_s
         self.boot_unix_us = boot_unix_us
@@ -145,10 +155,16 @@ class PlantCore:
         self.history = StateHistory(self.dt_s, config.camera.latency_s)
         self.history.push(0, self.state)
         keys = signing_keys or {}
-        t0 = signing_timestamp(boot_unix_us)
+        t0 = signing_timestamp(
+            signing_clock_us() if signing_clock_us else boot_unix_us or SIGNING_EPOCH_UNIX_US
+        )
+
+        vehicle_sysids = frozenset(v.sysid for v in config.vehicles)
 
         def signing(index: int, link: SigningLink) -> Signing | None:
-            return link_signing(config.vehicles[index].signing, keys.get(index), link, t0)
+            # On the ground-station channel no vehicle's frame ever comes in.
+            refused = vehicle_sysids if link == "gcs" else frozenset()
+            return link_signing(config.vehicles[index].signing, keys.get(index), link, t0, refused)
 
         self.link_codecs = [
             MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID, signing(v.index, "companion"))
@@ -166,12 +182,7 @@ class PlantCore:
         # the scenario checks).
         gcs_signed = [i for i in range(n) if signing(i, "gcs") is not None]
         self.gcs_decoder = MavCodec(0, 0, signing(gcs_signed[0], "gcs") if gcs_signed else None)
-        self._signed_codecs = [
-            c
-            for c in (*self.link_codecs, *self.camera_codecs, *self.gcs_codecs, self.gcs_decoder)
-            if c.signing_timestamp is not None
-        ]
-        """Signing timestamps follow simulation time (from the wall clock at t = 0)."""
+        self._signing_clock_us = signing_clock_us
         self.gcs_enabled = config.gcs is not None
         self.by_sysid = {v.sysid: v for v in self.vehicles}
         self._sysids = [v.sysid for v in self.vehicles]
@@ -190,6 +201,17 @@ class PlantCore:
         self.arrival_codecs = [
             MavCodec(v.sysid, AUTOPILOT_COMPONENT_ID, signing(v.index, "companion"))
             for v in self.vehicles
+        ]
+        self._signed_codecs = [
+            c
+            for c in (
+                *self.link_codecs,
+                *self.arrival_codecs,
+                *self.camera_codecs,
+                *self.gcs_codecs,
+                self.gcs_decoder,
+            )
+            if c.signing_timestamp is not None
         ]
         """Impaired uplinks: what arrives is read once for the lockstep barrier, before
         the link decides its fate (this codec's error counts mean nothing)."""
@@ -566,7 +588,7 @@ class PlantCore:
 
     def _emit_step_outputs(self) -> None:
         if self._signed_codecs:
-            now = signing_timestamp(self.boot_unix_us + round(self.time_s * 1e6))
+            now = self.signing_now()
             for codec in self._signed_codecs:
                 codec.advance_signing_timestamp(now)
         self._process_events()
@@ -652,6 +674,22 @@ class PlantCore:
 
     # -- companion processes ------------------------------------------------------
 
+    def signing_now(self) -> int:
+        """The signing clock: the runner's wall clock, or simulation time."""
+        clock = self._signing_clock_us
+        if clock is not None:
+            return signing_timestamp(clock())
+        # No boot time (in memory): simulation time from the signing epoch itself.
+        boot_us = self.boot_unix_us or SIGNING_EPOCH_UNIX_US
+        return signing_timestamp(boot_us + round(self.time_s * 1e6))
+
+    def _forget_companion_stream(self, index: int) -> None:
+        """A companion died: its successor signs a new stream (a restarted process's clock
+        may be behind the dead one's last timestamps)."""
+        sysid = self.vehicles[index].sysid
+        for codec in (self.link_codecs[index], self.arrival_codecs[index]):
+            codec.forget_stream(LINK_IDS["companion"], sysid, COMPANION_COMPONENT_ID)
+
     def companion_died(self, index: int, restart_after_s: float | None = None) -> None:
         """The runner saw vehicle ``index``'s companion die; with ``restart_after_s`` it
         wants a ``companion_restart`` announced that much simulation time later."""
@@ -682,6 +720,7 @@ class PlantCore:
                 self.dead.discard(event.index)
                 self.rejoining.add(event.index)
                 self.uplink_answered[event.index] = False  # a new process
+                self._forget_companion_stream(event.index)
             else:
                 continue  # a restart of a companion that is alive: nothing to start
             self.process_events.append(event)

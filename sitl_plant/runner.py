@@ -34,7 +34,7 @@ from typing import TextIO
 from mavlink_dialect.config_base import Address
 from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
-from mavlink_dialect.signing_keys import exposure_warning
+from mavlink_dialect.signing_keys import exposure_warning, is_loopback
 from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
@@ -54,18 +54,23 @@ class PlantStartError(Exception):
     """The plant cannot start (a port is taken, a host does not resolve)."""
 
 
-def _udp_socket(bind: Address | None) -> socket.socket:
+def _gcs_bind(gcs_to: tuple[str, int]) -> tuple[str, int]:
+    """The ground-station socket's own address (any port): loopback for a station on this
+    machine, else every interface (it must reach the station)."""
+    return ("127.0.0.1" if is_loopback(gcs_to[0]) else "0.0.0.0", 0)
+
+
+def _udp_socket(bind: Address | tuple[str, int] | None) -> socket.socket:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.setblocking(False)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     if bind is not None:
+        host, port = (bind.host, bind.port) if isinstance(bind, Address) else bind
         try:
-            sock.bind((bind.host, bind.port))
+            sock.bind((host, port))
         except OSError as exc:
             sock.close()
-            raise PlantStartError(
-                f"cannot bind udp {bind.host}:{bind.port}: {exc.strerror}"
-            ) from exc
+            raise PlantStartError(f"cannot bind udp {host}:{port}: {exc.strerror}") from exc
     return sock
 
 
@@ -136,7 +141,12 @@ class PlantRunner:
             keys = load_signing_keys(config)
         except ValueError as exc:
             raise PlantStartError(str(exc)) from None
-        self.core = PlantCore(config, boot_unix_us=round(time.time() * 1e6), signing_keys=keys)
+        self.core = PlantCore(
+            config,
+            boot_unix_us=round(time.time() * 1e6),
+            signing_keys=keys,
+            signing_clock_us=lambda: time.time_ns() // 1000,
+        )
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
         self.camera_to: list[tuple[str, int]] = []
         """Resolved once the companions are heard: in docker compose a companion's
@@ -175,10 +185,16 @@ class PlantRunner:
                 )
                 if warning:
                     print(f"formation plant: {warning}", file=sys.stderr, flush=True)
+        if self.gcs_to is not None:
+            host = _gcs_bind(self.gcs_to)[0]
+            first = self.config.vehicles[0].signing if self.config.vehicles else None
+            warning = exposure_warning("the plant", "ground-station socket", host, first, "gcs")
+            if warning:
+                print(f"formation plant: {warning}", file=sys.stderr, flush=True)
         sockets = _Sockets(
             links=[],
             camera=_udp_socket(None),
-            gcs=_udp_socket(None) if self.gcs_to else None,
+            gcs=_udp_socket(_gcs_bind(self.gcs_to)) if self.gcs_to else None,
         )
         wake_r, wake_w = socket.socketpair()
         wake_r.setblocking(False)

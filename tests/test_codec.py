@@ -224,3 +224,51 @@ def test_a_frame_after_any_garbage_is_recovered(garbage: bytes) -> None:
     sender, receiver = MavCodec(1, 1), MavCodec(2, 1)
     decoded = receiver.decode(garbage + sender.encode(heartbeat()))
     assert [m.get_type() for m in decoded.messages] == ["HEARTBEAT"]
+
+
+def test_a_forgery_behind_resynchronising_bytes_does_not_lock_out_the_genuine_sender() -> None:
+    """The review's poison: a frame with unknown incompat flags, or a MAVLink 1 header,
+    in front of a wrong-key frame from the future with the genuine sender's ids. Every
+    byte is filed here; none reaches a parser that keeps stream state."""
+    genuine = MavCodec(1, 1, Signing(KEY, initial_timestamp=10_000))
+    forger = MavCodec(1, 1, Signing(OTHER_KEY, initial_timestamp=10**12))
+    receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=10_000))
+    bad_flags = bytearray(MavCodec(1, 1).encode(heartbeat()))
+    bad_flags[2] = 0x02
+    v1_header = bytes((0xFE, 9, 0, 1, 1, 0))  # a MAVLink 1 header cut short
+    for lead in (bytes(bad_flags), v1_header, b"\x00garbage"):
+        datagram = lead + forger.encode(heartbeat())
+        decoded = receiver.decode(datagram)
+        assert decoded.messages == []
+        assert DecodeErrorKind.BAD_SIGNATURE in [e.kind for e in decoded.errors] or (
+            lead is v1_header
+        ), decoded.errors
+        assert len(receiver.decode(genuine.encode(heartbeat())).messages) == 1, lead
+
+
+def test_a_validly_signed_frame_of_another_channel_or_of_this_endpoint_is_a_replay() -> None:
+    companion_link = Signing(KEY, link_id=0, initial_timestamp=10_000, peer_link_id=0)
+    receiver = MavCodec(3, 1, companion_link)  # the plant's end of UAV 3's companion link
+    gcs_channel = MavCodec(3, 191, Signing(KEY, link_id=2, initial_timestamp=10_000))
+    reflected = MavCodec(3, 1, Signing(KEY, link_id=0, initial_timestamp=10_000))
+    companion = MavCodec(3, 191, Signing(KEY, link_id=0, initial_timestamp=10_000))
+    for frame in (gcs_channel.encode(heartbeat()), reflected.encode(heartbeat())):
+        assert [e.kind for e in receiver.decode(frame).errors] == [DecodeErrorKind.REPLAY]
+    assert len(receiver.decode(companion.encode(heartbeat())).messages) == 1
+    ground = MavCodec(0, 0, Signing(KEY, link_id=2, refused_systems=frozenset({3})))
+    assert [e.kind for e in ground.decode(companion.encode(heartbeat())).errors] == [
+        DecodeErrorKind.REPLAY
+    ]
+
+
+def test_a_forgotten_stream_starts_again_and_the_key_is_never_printed() -> None:
+    receiver = MavCodec(2, 1, Signing(KEY, initial_timestamp=50_000))
+    late = MavCodec(1, 1, Signing(KEY, initial_timestamp=40_000))
+    assert len(receiver.decode(late.encode(heartbeat())).messages) == 1
+    restarted = MavCodec(1, 1, Signing(KEY, initial_timestamp=20_000))  # its clock is behind
+    assert [e.kind for e in receiver.decode(restarted.encode(heartbeat())).errors] == [
+        DecodeErrorKind.REPLAY
+    ]
+    receiver.forget_stream(0, 1, 1)  # supervision: the sender died
+    assert len(receiver.decode(restarted.encode(heartbeat())).messages) == 1
+    assert KEY.hex() not in repr(Signing(KEY)) and repr(KEY) not in repr(Signing(KEY))

@@ -10,14 +10,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from formation.inmemory import InMemoryFormation
+from formation.run_records import read_truth
 from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec, Signing
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.modes import MainMode
 from mavlink_dialect.ports import COMPANION_COMPONENT_ID
+from mavlink_dialect.setpoint import ned_to_velocity_frame
 from mavlink_dialect.signing_keys import KEY_BYTES
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import TLOG_FILE
@@ -101,28 +104,39 @@ def test_hostile_frames_are_refused_by_cause_and_change_nothing(tmp_path: Path) 
     captured: list[bytes] = []
     original = formation.plant.receive_link
 
-    def capture(i: int, data: bytes) -> None:
+    def capture(i: int, data: bytes) -> int:
         if i == index and len(captured) < 50:
             captured.append(data)
-        original(i, data)
+        return original(i, data)
 
     formation.plant.receive_link = capture  # type: ignore[method-assign]
     setpoint = mavlink.MAVLink_set_position_target_local_ned_message(
         0, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0, 5.0, 5.0, 5.0, 0, 0
     )
+    bad_flags = bytearray(unsigned.encode(setpoint))
+    bad_flags[2] = 0x02  # makes pymavlink's parser resynchronise on what follows
+    poison = bytes(bad_flags) + MavCodec(
+        sysid, COMPANION_COMPONENT_ID, Signing(OTHER_KEY, initial_timestamp=10**13)
+    ).encode(setpoint)
     steps = 1000
     for k in range(steps):
         if k >= 100:
             formation.plant.receive_link(index, unsigned.encode(setpoint))
             formation.plant.receive_link(index, forger.encode(setpoint))
             formation.plant.receive_link(index, captured[k % 50])
+        if k == 100:
+            assert formation.plant.receive_link(index, poison) == 0
+            # The plant's own telemetry sent back: validly signed, but its own.
+            telemetry = [d.data for d in formation.plant.outgoing if d.index == index]
+            assert telemetry and all(formation.plant.receive_link(index, d) == 0 for d in telemetry)
         formation.step()
     rows = "".join(",".join(map(str, r)) + "\n" for r in formation.plant.truth_rows)
     assert (",".join(TRUTH_COLUMNS) + "\n" + rows).encode() == clean
     counters = formation.plant.counters
     hostile = steps - 100
     assert counters["link_error_unsigned"] == hostile
-    assert counters["link_error_bad_signature"] == hostile
+    assert counters["link_error_bad_signature"] == hostile + 1  # the poison's forgery
+    assert counters["link_error_malformed"] == 1  # the poison's lead frame
     # A captured datagram holds several frames (the setpoint, FORMATION_STATUS, ...).
     assert counters["link_error_replay"] >= hostile
 
@@ -178,9 +192,34 @@ def test_mavproxy_commands_a_signed_vehicle_only_with_the_key(tmp_path: Path) ->
     assert plant.get("gcs_error_unsigned", 0) >= 1, plant
 
 
+HOSTILE_ACCEL_NED_M_S2 = (5.0, -5.0, 5.0)
+
+
+def assert_no_hostile_input(run_dir: Path, sysid: int) -> None:
+    """No step of ``sysid``'s truth applied the hostile setpoint: its NED acceleration, in
+    the vehicle's velocity frame and clipped to its bounds, at that step's attitude."""
+    own = read_truth(run_dir / "truth.csv").vehicles[sysid]
+    for chi, gamma, applied in zip(own.chi_rad, own.gamma_rad, own.accel_m_s2, strict=True):
+        hostile = np.clip(ned_to_velocity_frame(*HOSTILE_ACCEL_NED_M_S2, chi, gamma), -5.0, 5.0)
+        assert np.max(np.abs(applied - hostile)) > 1e-3, (applied, hostile)
+
+
 def _setpoint(sysid: int) -> Any:
     return mavlink.MAVLink_set_position_target_local_ned_message(
-        0, sysid, 1, mavlink.MAV_FRAME_LOCAL_NED, 3135, 0, 0, 0, 0, 0, 0, 5.0, -5.0, 5.0, 0, 0
+        0,
+        sysid,
+        1,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        3135,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        *HOSTILE_ACCEL_NED_M_S2,
+        0,
+        0,
     )
 
 
@@ -225,6 +264,7 @@ def test_a_hostile_sender_is_refused_by_cause_while_a_signed_real_time_run_flies
                 if batch % 100 == 99:
                     time.sleep(0.05)  # no faster than a socket buffer drains
         assert live.process.wait(120) == 0
+    assert_no_hostile_input(live.run_dir, sysid)
     metrics = json.loads((live.run_dir / "metrics.json").read_text())
     assert metrics["formation_rms_error_last_10s_m"] <= 1.1 * quiet_rms, (metrics, quiet_rms)
     counters = json.loads((live.run_dir / "counters.json").read_text())
@@ -243,17 +283,11 @@ def _without(data: dict[str, Any]) -> dict[str, Any]:
 def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path) -> None:
     """Unsigned real-time case 1: another socket on loopback sends valid setpoints to
     UAV 3's link, as its companion would. They are refused (the companion speaks from
-    its own address and is never silent for the setpoint timeout) and counted; the
-    formation flies as an undisturbed one."""
+    its own address and is never silent for the setpoint timeout) and counted; no
+    step of UAV 3 applied one. (Not the RMS of another real-time run: these machines
+    pause at random, and such a comparison failed once with no hostile input applied.)"""
     duration = 15.0
-    (tmp_path / "quiet").mkdir()
-    (tmp_path / "attacked").mkdir()
-    with live_formation(tmp_path / "quiet", duration_s=duration) as quiet:
-        assert quiet.process.wait(120) == 0
-    quiet_rms = json.loads((quiet.run_dir / "metrics.json").read_text())[
-        "formation_rms_error_last_10s_m"
-    ]
-    with live_formation(tmp_path / "attacked", duration_s=duration) as live:
+    with live_formation(tmp_path, duration_s=duration) as live:
         sysid, port = 3, live.link_base_port + 2
         codec = MavCodec(sysid, COMPANION_COMPONENT_ID)
         time.sleep(3.0)
@@ -264,10 +298,9 @@ def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path
                 if batch % 100 == 99:
                     time.sleep(0.05)
         assert live.process.wait(120) == 0
-    metrics = json.loads((live.run_dir / "metrics.json").read_text())
-    assert metrics["formation_rms_error_last_10s_m"] <= 1.1 * quiet_rms, (metrics, quiet_rms)
     runner = json.loads((live.run_dir / "counters.json").read_text())["runner"]
     assert runner["link_datagrams_from_other_senders"] == 500
+    assert_no_hostile_input(live.run_dir, sysid)
 
 
 def test_formation_camera_signs_the_camera_packets_of_a_signed_camera_channel(
@@ -287,3 +320,36 @@ def test_formation_camera_signs_the_camera_packets_of_a_signed_camera_channel(
         load_scenario(write_scenario(tmp_path, scenario_dict("case1"), "u.yaml")), links
     )
     assert unsigned.camera_codecs[2].signing_timestamp is None
+
+
+def test_a_signed_companion_killed_and_restarted_flies_the_unsigned_truth(tmp_path: Path) -> None:
+    """The restarted companion signs a new stream: the dead one's last timestamps do not
+    make its frames replays."""
+    events = [
+        {"t_s": 8.0, "uav": 3, "kind": "companion_kill"},
+        {"t_s": 9.0, "uav": 3, "kind": "companion_restart"},
+    ]
+    signed, formation = truth_in_memory(
+        write_scenario(tmp_path, signed_case1(tmp_path, duration_s=15.0, events=events))
+    )
+    unsigned, _ = truth_in_memory(
+        write_scenario(tmp_path, scenario_dict("case1", duration_s=15.0, events=events), "u.yaml")
+    )
+    assert signed == unsigned
+    assert formation.plant.counters.get("link_error_replay", 0) == 0
+
+
+def test_an_unsigned_heartbeat_on_a_signed_link_is_no_autopilots_state(tmp_path: Path) -> None:
+    path = write_scenario(tmp_path, signed_case1(tmp_path, duration_s=2.0))
+    formation = InMemoryFormation.from_scenario(load_scenario(path))
+    formation.run(50)
+    companion = formation.companions[2]
+    engaged = companion.engagement.in_mode
+    forged = MavCodec(3, 1).encode(  # UAV 3's autopilot ids, unsigned, claiming a failsafe
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_FIXED_WING, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 5, 3
+        )
+    )
+    companion.receive_link(forged, 0.0)
+    assert companion.counters["link_unsigned_heartbeats_ignored"] == 1
+    assert companion.engagement.in_mode == engaged

@@ -124,8 +124,9 @@ def test_a_signing_configuration_names_one_key_source_and_known_messages() -> No
         SigningConfig()
     with pytest.raises(ValueError, match="one of key_file and key_env"):
         SigningConfig(key_file="a", key_env="B")
-    with pytest.raises(ValueError, match="NOT_A_MESSAGE is no message"):
-        SigningConfig(key_env="K", accept_unsigned=("NOT_A_MESSAGE",))
+    for acted_on in ("COMMAND_LONG", "SET_POSITION_TARGET_LOCAL_NED", "NOT_A_MESSAGE"):
+        with pytest.raises(ValueError, match=f"{acted_on} is not one of HEARTBEAT, RADIO_STATUS"):
+            SigningConfig(key_env="K", accept_unsigned=(acted_on,))
     with pytest.raises(ValueError, match="named twice"):
         SigningConfig(key_env="K", links=("gcs", "gcs"))
     assert SigningConfig(key_env="K").allow_unsigned_msg_ids() == {0, 109}
