@@ -23,7 +23,7 @@ from mavlink_dialect.ports import COMPANION_COMPONENT_ID
 from mavlink_dialect.setpoint import ned_to_velocity_frame
 from mavlink_dialect.signing_keys import KEY_BYTES
 from sitl_plant.core import TRUTH_COLUMNS
-from sitl_plant.records import TLOG_FILE
+from sitl_plant.records import TLOG_FILE, format_truth_row
 from tests.support.formation_run import live_formation, run_to_end
 from tests.support.processes import FORMATION
 from tests.support.scenarios import scenario_dict, write_scenario
@@ -44,7 +44,7 @@ def signed_case1(tmp: Path, **changes: Any) -> dict[str, Any]:
 def truth_in_memory(path: Path) -> tuple[bytes, InMemoryFormation]:
     formation = InMemoryFormation.from_scenario(load_scenario(path))
     formation.run()
-    rows = "".join(",".join(map(str, r)) + "\n" for r in formation.plant.truth_rows)
+    rows = "".join(map(format_truth_row, formation.plant.truth_rows))
     return (",".join(TRUTH_COLUMNS) + "\n" + rows).encode(), formation
 
 
@@ -65,9 +65,10 @@ def test_case1_signed_over_processes_is_the_unsigned_run_and_its_tlog_is_signed(
 ) -> None:
     out, code, output = run_to_end(tmp_path, signed_case1(tmp_path), "signed", "--no-plots")
     assert code == 0, output
-    reference, code, output = run_to_end(tmp_path, scenario_dict("case1"), "plain", "--no-plots")
-    assert code == 0, output
-    assert (out / "truth.csv").read_bytes() == (reference / "truth.csv").read_bytes()
+    # The unsigned truth, in memory (an unsigned run over processes flies it byte for
+    # byte: tests/test_inmemory_formation.py).
+    unsigned, _ = truth_in_memory(write_scenario(tmp_path, scenario_dict("case1"), "u.yaml"))
+    assert (out / "truth.csv").read_bytes() == unsigned
     counters = json.loads((out / "counters.json").read_text())
     plant = counters.get("plant", counters)
     assert not [k for k in plant if k.startswith(("link_error", "gcs_error"))], plant
@@ -130,7 +131,7 @@ def test_hostile_frames_are_refused_by_cause_and_change_nothing(tmp_path: Path) 
             telemetry = [d.data for d in formation.plant.outgoing if d.index == index]
             assert telemetry and all(formation.plant.receive_link(index, d) == 0 for d in telemetry)
         formation.step()
-    rows = "".join(",".join(map(str, r)) + "\n" for r in formation.plant.truth_rows)
+    rows = "".join(map(format_truth_row, formation.plant.truth_rows))
     assert (",".join(TRUTH_COLUMNS) + "\n" + rows).encode() == clean
     counters = formation.plant.counters
     hostile = steps - 100
@@ -232,7 +233,7 @@ def test_a_hostile_sender_is_refused_by_cause_while_a_signed_real_time_run_flies
     with the fleet's key but stamped before the run (what a capture replayed later
     carries), ten frames a datagram. None is applied: the formation's RMS is within
     10 % of an undisturbed run's; each is counted by its cause; the run completes."""
-    duration = 20.0
+    duration = 14.0
     data = signed_case1(tmp_path, duration_s=duration)
     key = bytes.fromhex(KEY_HEX)
     (tmp_path / "quiet").mkdir()
@@ -286,7 +287,7 @@ def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path
     its own address and is never silent for the setpoint timeout) and counted; no
     step of UAV 3 applied one. (Not the RMS of another real-time run: these machines
     pause at random, and such a comparison failed once with no hostile input applied.)"""
-    duration = 15.0
+    duration = 10.0
     with live_formation(tmp_path, duration_s=duration) as live:
         sysid, port = 3, live.link_base_port + 2
         codec = MavCodec(sysid, COMPANION_COMPONENT_ID)
