@@ -379,7 +379,7 @@ class CompanionCore:
                     self.counters["camera_pending_dropped"] += 1
                 self._pending.append(msg)
                 # used by the step whose telemetry comes next (if it is the reference's)
-                used |= msg.detected_sysid == self.reference_in_use
+                used |= self._auto is None or msg.detected_sysid == self._auto.current
             else:
                 used |= self._measure(msg, self._vehicle_time_s(now_s))
         if used and not self.lockstep and self.own.latest is not None:
