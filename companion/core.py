@@ -140,9 +140,9 @@ class CompanionCore:
         signing_timestamp0: int = 0,
     ) -> None:
         """``signing_key``: the key of ``config.signing`` (the runner reads it);
-        ``signing_timestamp0``: the signing clock at start (10 us since 2015, the wall
-        clock's). Signed frames received move it on, as MAVLink signing asks (the
-        plant's timestamps follow its simulation time)."""
+        ``signing_timestamp0``: the signing clock at start (10 us since 2015: the wall
+        clock's, or in memory the plant's). Signed frames admitted move it on, as
+        MAVLink signing asks (docs/security.md)."""
         self.config = config
         self.sysid = config.sysid
         self.lockstep = config.lockstep
