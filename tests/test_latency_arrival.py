@@ -119,15 +119,22 @@ def test_a_datagram_that_waited_is_stamped_when_it_arrived(
     receiver, sender = loopback_pair
     camera = CameraSocket(receiver)
     assert camera.stamp == "kernel_receive"
-    before = time.time_ns()
-    sender.sendto(b"frame", receiver.getsockname())
-    time.sleep(WAIT_S)
-    received = camera.receive()
-    read = time.time_ns()
-    assert received is not None
-    data, arrived = received
-    assert data == b"frame"
-    assert camera.unstamped == 0
-    assert before <= arrived
-    # Timed at recv it would be within a millisecond of ``read``.
-    assert read - arrived >= WAIT_S * 1e9 * 0.9
+    waits_ns = []
+    # Up to three tries: under load the kernel may deliver a loopback datagram late (its
+    # softirq deferred to ksoftirqd), and then it did arrive late -- once in a fresh
+    # clone's CI here. Timed at recv, no try would show the wait.
+    for _ in range(3):
+        before = time.time_ns()
+        sender.sendto(b"frame", receiver.getsockname())
+        time.sleep(WAIT_S)
+        received = camera.receive()
+        read = time.time_ns()
+        assert received is not None
+        data, arrived = received
+        assert data == b"frame"
+        assert camera.unstamped == 0
+        assert before <= arrived <= read
+        waits_ns.append(read - arrived)
+        if waits_ns[-1] >= WAIT_S * 1e9 * 0.9:
+            break
+    assert max(waits_ns) >= WAIT_S * 1e9 * 0.9, waits_ns
