@@ -10,7 +10,7 @@ def test_port_blocks_lie_below_the_ephemeral_range() -> None:
     top = ephemeral_low()
     for count in (1, 3, 24):
         for base in (free_udp_block(count), free_port_block(count)):
-            assert 1024 <= base and base + count <= top, (base, count, top)
+            assert base >= 1024 and base + count <= top, (base, count, top)
 
 
 def test_blocks_handed_out_never_overlap() -> None:
