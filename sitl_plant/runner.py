@@ -38,6 +38,7 @@ from mavlink_dialect.signing_keys import exposure_warning, is_loopback
 from sitl_plant.clock import LockstepGate, RealTimePacer
 from sitl_plant.config import PlantConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
+from sitl_plant.destinations import CameraDestinations
 from sitl_plant.peer_policy import CompanionAddress
 from sitl_plant.records import RunRecords
 from sitl_plant.tcp_link import TcpLinkError, TcpLinks
@@ -148,9 +149,11 @@ class PlantRunner:
             signing_clock_us=lambda: time.time_ns() // 1000,
         )
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
-        self.camera_to: list[tuple[str, int]] = []
-        """Resolved once the companions are heard: in docker compose a companion's
-        name resolves only once its container runs."""
+        self.camera_to = CameraDestinations(
+            [v.camera_to for v in config.vehicles], socket.gethostbyname
+        )
+        """Resolved once the companions are heard (in docker compose a companion's name
+        resolves only once its container runs), and again while the run goes on."""
         self.gcs_to = _resolve(config.gcs) if config.gcs else None
         self.counters = {
             "send_errors": 0,
@@ -266,7 +269,10 @@ class PlantRunner:
         self._wait_for_companions(pump, signals)
         if signals:
             return 0
-        self.camera_to = [_resolve(v.camera_to) for v in self.config.vehicles]
+        try:
+            self.camera_to.start(self.monotonic())
+        except OSError as exc:
+            raise PlantStartError(f"cannot resolve a companion's camera host: {exc}") from exc
         core.start()
         self._send_all(sockets)
         self._announce_events()
@@ -296,6 +302,7 @@ class PlantRunner:
             if signals:
                 break
             core.step()
+            self.camera_to.refresh(self.monotonic())
             self._send_all(sockets)
             self._announce_events()
             records.drain(core)
@@ -460,6 +467,8 @@ class PlantRunner:
             "rejoin_waits_s": [round(w, 3) for w in self.rejoin_waits_s],
             "real_time_factor": sim / wall if wall > 0 else None,
             **self.counters,
+            "camera_destination_changes": self.camera_to.changes,
+            "camera_resolve_failures": self.camera_to.failures,
         }
         if self.tcp is not None and self.tcp.endpoints:
             summary["tcp"] = self.tcp.stats()
