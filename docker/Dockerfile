@@ -1,12 +1,51 @@
-# One image for every process of a formation: `formation plant ...` or
-# `formation companion ...` (see docker/compose.yaml).
-FROM python:3.11-slim
-WORKDIR /app
-COPY pyproject.toml README.md ./
-COPY mavlink_dialect ./mavlink_dialect
-COPY companion ./companion
-COPY sitl_plant ./sitl_plant
-COPY formation ./formation
-COPY configs ./configs
-RUN pip install --no-cache-dir .
+# One image for every process of a formation: `formation plant ...`,
+# `formation companion ...` (see `formation compose` and docker/compose.yaml).
+#
+# With a registry:     docker build -f docker/Dockerfile -t formation-sitl .
+# Without one (wheels built on the host, base image from Debian's packages):
+#   docker/base-image.sh                       # formation-sitl-base:bookworm, once
+#   .venv/bin/pip wheel --wheel-dir docker/wheels .
+#   docker build -f docker/Dockerfile -t formation-sitl \
+#       --build-arg BASE_IMAGE=formation-sitl-base:bookworm .
+# Nothing inside the build reaches the network when docker/wheels holds the
+# project's wheel and its dependencies' (pip install --no-index); with an empty
+# docker/wheels pip installs from the registry, the same packages.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
+
+# The image's own user (non-root); compose runs it as ${FORMATION_UID:-1000}.
+ARG UID=1000
+ARG GID=1000
+RUN groupadd --gid "${GID}" formation \
+    && useradd --uid "${UID}" --gid "${GID}" --no-create-home --home-dir /nonexistent \
+       --shell /usr/sbin/nologin formation
+
+ENV VIRTUAL_ENV=/opt/formation \
+    PATH=/opt/formation/bin:$PATH \
+    PYTHONUNBUFFERED=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_NO_CACHE_DIR=1 \
+    MPLBACKEND=Agg \
+    MPLCONFIGDIR=/tmp/matplotlib
+RUN python3 -m venv /opt/formation
+
+# Runtime dependencies only (no pytest, ruff, mypy, MAVProxy, MAVSDK).
+COPY docker/wheels/ /tmp/wheels/
+COPY pyproject.toml README.md /tmp/src/
+COPY mavlink_dialect /tmp/src/mavlink_dialect
+COPY companion /tmp/src/companion
+COPY sitl_plant /tmp/src/sitl_plant
+COPY formation /tmp/src/formation
+RUN if ls /tmp/wheels/formation_sitl-*.whl >/dev/null 2>&1; then \
+        pip install --no-index --find-links=/tmp/wheels formation-sitl; \
+    else \
+        pip install /tmp/src; \
+    fi \
+    && python3 -m compileall -q /opt/formation/lib \
+    && rm -rf /tmp/wheels /tmp/src
+
+COPY configs /opt/formation/configs
+USER formation
+WORKDIR /tmp
 ENTRYPOINT ["formation"]
+CMD ["--help"]

@@ -16,7 +16,7 @@ from typing import Any, get_args
 
 from pydantic import ValidationError
 
-from formation import camera_cli
+from formation import camera_cli, compose_cli
 from formation.config_loading import ConfigError
 from formation.parent_watch import ParentWatch
 from formation.workers import AUTO_WORKERS_ABOVE_UAVS, PerProcess, parse_per_process
@@ -125,7 +125,15 @@ def cmd_companion(args: argparse.Namespace) -> int:
         return EXIT_CONFIG
 
 
-WORKER_EXCLUDES = ("config", "uav", "link", "plant_host", "plant_port", "camera_port")
+WORKER_EXCLUDES = (
+    "config",
+    "uav",
+    "link",
+    "plant_host",
+    "plant_port",
+    "camera_host",
+    "camera_port",
+)
 """Flags that name one UAV's settings: not with ``--uavs``."""
 
 
@@ -185,11 +193,14 @@ def _network_overrides(config: Any, args: argparse.Namespace) -> Any:
             port=args.plant_port if args.plant_port is not None else autopilot.port,
         )
         camera = Address(
-            host=camera.host, port=args.camera_port if args.camera_port is not None else camera.port
+            host=args.camera_host if args.camera_host is not None else camera.host,
+            port=args.camera_port if args.camera_port is not None else camera.port,
         )
     except ValidationError as exc:
         problem = exc.errors()[0]["msg"]
-        raise ConfigError(f"--plant-host/--plant-port/--camera-port: {problem}") from None
+        raise ConfigError(
+            f"--plant-host/--plant-port/--camera-host/--camera-port: {problem}"
+        ) from None
     updates: dict[str, Any] = {
         "network": network.model_copy(
             update={"autopilot": autopilot, "camera_listen": camera, "link": link}
@@ -422,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the autopilot flown, overriding the settings': what the companion sends and "
         "how it engages",
     )
+    companion.add_argument(
+        "--camera-host",
+        help="override the camera listen address (e.g. 0.0.0.0 in a container, whose own "
+        "address may change when it restarts or reconnects)",
+    )
     companion.add_argument("--camera-port", type=int, help="override the camera listen port")
     companion.add_argument(
         "--stats",
@@ -534,6 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.set_defaults(func=cmd_bench)
     camera_cli.add_parser(sub)
+    compose_cli.add_parser(sub)
     _add_latency_budget(sub)
     return parser
 
