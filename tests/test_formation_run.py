@@ -15,7 +15,7 @@ import yaml
 from formation.run_records import read_counters, read_statuses, read_truth
 from formation.scenario import load_scenario
 from sitl_plant.records import COUNTERS_FILE, TLOG_FILE, TRUTH_FILE
-from tests.support.formation_run import run_to_end
+from tests.support.formation_run import RunSpec, run_all_to_end
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
 from tests.test_honest_figures import assert_inputs_as_commanded, assert_paper_figures
@@ -23,15 +23,20 @@ from tests.test_honest_figures import assert_inputs_as_commanded, assert_paper_f
 pytestmark = pytest.mark.processes
 
 
-def formation_run(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, str]:
-    out, code, output = run_to_end(tmp, data, name, *extra)
-    assert code == 0, output
-    return out, output
-
-
 def metrics_of(run: Path) -> dict[str, Any]:
     data: dict[str, Any] = json.loads((run / "metrics.json").read_text())
     return data
+
+
+PAPERS_CASES = ("case1", "case2", "case3")
+
+
+@pytest.fixture(scope="module")
+def papers_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, int, str]]:
+    """The paper's three cases, flown side by side (lockstep: the load changes nothing)."""
+    tmp = tmp_path_factory.mktemp("papers")
+    runs = [(scenario_dict(case, duration_s=30.0), case) for case in PAPERS_CASES]
+    return dict(zip(PAPERS_CASES, run_all_to_end(tmp, runs, at_once=3), strict=True))
 
 
 @pytest.mark.parametrize(
@@ -39,9 +44,10 @@ def metrics_of(run: Path) -> dict[str, Any]:
     [("case1", 6.0, 0.15), ("case2", 8.0, 0.6), ("case3", 8.0, 0.7)],
 )
 def test_the_papers_cases_reach_their_formation(
-    tmp_path: Path, case: str, settle_by_s: float, rms_below_m: float
+    papers_runs: dict[str, tuple[Path, int, str]], case: str, settle_by_s: float, rms_below_m: float
 ) -> None:
-    run, stdout = formation_run(tmp_path, scenario_dict(case, duration_s=30.0), case)
+    run, code, stdout = papers_runs[case]
+    assert code == 0, stdout
     m = metrics_of(run)
     assert (m["scenario"], m["mode"], m["steps"]) == (case, "lockstep", 3000)
     assert m["late_or_missed_steps"] == 0
@@ -69,9 +75,12 @@ def test_two_lockstep_runs_of_one_seed_are_identical_and_another_seed_is_not(
     tmp_path: Path,
 ) -> None:
     data = scenario_dict("case1", duration_s=4.0)
-    a, _ = formation_run(tmp_path, data, "a", "--no-plots")
-    b, _ = formation_run(tmp_path, data, "b", "--no-plots")
-    c, out_c = formation_run(tmp_path, data, "c", "--seed", "7", "--no-plots")
+    runs: list[RunSpec] = [(data, "a", "--no-plots"), (data, "b", "--no-plots")]
+    runs += [(data, "c", "--seed", "7", "--no-plots")]
+    done = run_all_to_end(tmp_path, runs, at_once=3)
+    for _, code, output in done:
+        assert code == 0, output
+    (a, _, _), (b, _, _), (c, _, out_c) = done
     assert "plots:" not in out_c and not list(c.glob("*.png"))
     truth = [(r / "truth.csv").read_bytes() for r in (a, b, c)]
     for run in (a, b):

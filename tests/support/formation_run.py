@@ -1,4 +1,5 @@
-"""``formation run`` for tests: to its end (``run_to_end``), or a real-time one for
+"""``formation run`` for tests: to its end (``run_to_end``; several side by side,
+``run_all_to_end``; in the background, ``start_to_end``), or a real-time one for
 ground-station tests, always stopped (``live_formation``)."""
 
 from __future__ import annotations
@@ -6,7 +7,8 @@ from __future__ import annotations
 import contextlib
 import signal
 import subprocess
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,6 +16,9 @@ from typing import Any
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, Process, started
 from tests.support.scenarios import ports_of, scenario_dict, write_scenario
+
+RunResult = tuple[Path, int, str]
+"""A run to its end: its directory, its exit status and what it printed."""
 
 
 @dataclass
@@ -44,12 +49,44 @@ def live_formation(
         process.wait(60)
 
 
-def run_to_end(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> tuple[Path, int, str]:
+def run_to_end(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> RunResult:
     """``formation run`` of ``data`` (with its own free ports) into ``tmp/name``: the run
     directory, the exit status and what it printed (pass ``--no-plots`` in ``extra``
     where no test looks at them: they cost ~2.5 s a run)."""
     path = write_scenario(tmp, data, f"{name}.yaml")
-    out = tmp / name
+    return _run(path, tmp / name, extra)
+
+
+RunSpec = tuple[dict[str, Any], str, *tuple[str, ...]]
+"""What ``run_to_end`` takes after ``tmp``: the scenario, the name and any extra flags."""
+
+
+def run_all_to_end(tmp: Path, runs: Sequence[RunSpec], at_once: int = 2) -> list[RunResult]:
+    """``run_to_end`` of each of ``runs``, ``at_once`` of them at a time, in their order.
+
+    For lockstep runs only: they fly the same truth whatever the load (a real-time run
+    would not). Each scenario gets its ports before any starts.
+    """
+    paths = [write_scenario(tmp, data, f"{name}.yaml") for data, name, *_ in runs]
+    with ThreadPoolExecutor(max_workers=at_once) as pool:
+        futures = [
+            pool.submit(_run, path, tmp / name, tuple(extra))
+            for path, (_, name, *extra) in zip(paths, runs, strict=True)
+        ]
+        return [future.result() for future in futures]
+
+
+def start_to_end(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> Future[RunResult]:
+    """``run_to_end`` in the background: its result once it ends, so that a test can
+    compute meanwhile what it compares the run with (a lockstep run only)."""
+    path = write_scenario(tmp, data, f"{name}.yaml")
+    pool = ThreadPoolExecutor(max_workers=1)
+    future = pool.submit(_run, path, tmp / name, extra)
+    pool.shutdown(wait=False)  # its thread ends with the run
+    return future
+
+
+def _run(path: Path, out: Path, extra: Sequence[str]) -> RunResult:
     result = subprocess.run(
         [*FORMATION, "run", str(path), "--out", str(out), *extra],
         capture_output=True,
