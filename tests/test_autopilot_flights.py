@@ -24,7 +24,7 @@ from formation.scenario import load_scenario
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
 from tests.support.autopilot_figures import assert_profile_figures
-from tests.support.formation_run import run_to_end
+from tests.support.formation_run import run_all_to_end
 from tests.support.scenarios import scenario_dict
 
 pytestmark = pytest.mark.processes
@@ -42,17 +42,33 @@ def in_memory_truth(run_dir: Path) -> bytes:
     return (",".join(TRUTH_COLUMNS) + "\n" + rows).encode()
 
 
-def fly(tmp: Path, name: str) -> tuple[Path, dict[str, Any], dict[str, Any]]:
-    """``formation run configs/NAME.yaml`` to its end; its figures are the README's."""
-    out, code, output = run_to_end(tmp, scenario_dict(name), name, "--no-plots")
+FLOWN = ("case1-ardupilot", "case1-px4", "ardupilot-wedge")
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, int, str]]:
+    """``formation run configs/NAME.yaml`` of each of the module's flights to its end,
+    side by side (lockstep: the load changes nothing)."""
+    tmp = tmp_path_factory.mktemp("flights")
+    runs = [(scenario_dict(name), name, "--no-plots") for name in FLOWN]
+    return dict(zip(FLOWN, run_all_to_end(tmp, runs, at_once=3), strict=True))
+
+
+def fly(
+    flights: dict[str, tuple[Path, int, str]], name: str
+) -> tuple[Path, dict[str, Any], dict[str, Any]]:
+    """The flight of ``configs/NAME.yaml``; its figures are the README's."""
+    out, code, output = flights[name]
     assert code == 0, output
     metrics = json_of(out / "metrics.json")
     assert_profile_figures(name, metrics, load_scenario(out / "scenario.yaml"))
     return out, metrics, json_of(out / "counters.json")
 
 
-def test_case1_on_emulated_arduplanes_settles_and_holds_the_formation(tmp_path: Path) -> None:
-    out, metrics, counters = fly(tmp_path, "case1-ardupilot")
+def test_case1_on_emulated_arduplanes_settles_and_holds_the_formation(
+    flights: dict[str, tuple[Path, int, str]],
+) -> None:
+    out, metrics, counters = fly(flights, "case1-ardupilot")
     assert metrics["settle_threshold_m"] == 1.0
     for v in metrics["vehicles"]:
         assert v["settling_time_s"] is not None and v["settling_time_s"] <= 10.0, v
@@ -74,9 +90,9 @@ def test_case1_on_emulated_arduplanes_settles_and_holds_the_formation(tmp_path: 
 
 
 def test_case1_on_emulated_px4_fixed_wings_settles_and_holds_the_formation(
-    tmp_path: Path,
+    flights: dict[str, tuple[Path, int, str]],
 ) -> None:
-    out, metrics, counters = fly(tmp_path, "case1-px4")
+    out, metrics, counters = fly(flights, "case1-px4")
     for v in metrics["vehicles"]:
         assert v["settling_time_s"] is not None and v["settling_time_s"] <= 10.0, v
         assert v["rms_error_last_10s_m"] <= 0.3, v
@@ -94,9 +110,9 @@ def test_case1_on_emulated_px4_fixed_wings_settles_and_holds_the_formation(
 
 
 def test_the_ardupilot_wedge_keeps_every_follower_within_5_m_for_the_last_20_s(
-    tmp_path: Path,
+    flights: dict[str, tuple[Path, int, str]],
 ) -> None:
-    out, _, counters = fly(tmp_path, "ardupilot-wedge")
+    out, _, counters = fly(flights, "ardupilot-wedge")
     scenario = load_scenario(out / "scenario.yaml")
     assert scenario.duration_s == 120.0
     errors = position_errors(scenario, read_truth(out / "truth.csv"))
