@@ -22,7 +22,7 @@ from formation.scenario import load_scenario, load_scenario_mapping
 from mavlink_dialect.generated import formation as mavlink
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
-from tests.support.formation_run import run_to_end
+from tests.support.formation_run import RunSpec, run_all_to_end, run_to_end
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import CONFIGS, scenario_dict, write_scenario
@@ -58,8 +58,11 @@ def in_memory_truth(run_dir: Path) -> bytes:
 def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path: Path) -> None:
     data = config("impaired-links")
     gcs = ("--gcs", f"udpout:127.0.0.1:{free_udp_block(1)}")  # so the gcs links carry traffic
-    a, code_a, out_a = run_to_end(tmp_path, data, "a", *gcs, "--no-plots")
-    b, code_b, out_b = run_to_end(tmp_path, data, "b", *gcs, "--duration", "8", "--no-plots")
+    runs: list[RunSpec] = [
+        (data, "a", *gcs, "--no-plots"),
+        (data, "b", *gcs, "--duration", "8", "--no-plots"),
+    ]
+    (a, code_a, out_a), (b, code_b, out_b) = run_all_to_end(tmp_path, runs)  # side by side
     assert (code_a, code_b) == (0, 0), out_a + out_b
     rerun = (b / "truth.csv").read_bytes()  # lockstep: a shorter rerun is a prefix
     truth = (a / "truth.csv").read_bytes()
@@ -86,8 +89,8 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
     tmp_path: Path,
 ) -> None:
     data = config("events")
-    a, code_a, out_a = run_to_end(tmp_path, data, "a", "--no-plots")
-    b, code_b, out_b = run_to_end(tmp_path, data, "b", "--duration", "20", "--no-plots")
+    runs: list[RunSpec] = [(data, "a", "--no-plots"), (data, "b", "--duration", "20", "--no-plots")]
+    (a, code_a, out_a), (b, code_b, out_b) = run_all_to_end(tmp_path, runs)  # side by side
     assert (code_a, code_b) == (0, 0), out_a + out_b
     truth = (a / "truth.csv").read_bytes()
     assert truth.startswith((b / "truth.csv").read_bytes())
