@@ -16,7 +16,7 @@ from formation.metrics import position_errors
 from formation.run_records import read_statuses, read_truth, truth_from_rows
 from formation.scenario import load_scenario
 from sitl_plant.records import TLOG_FILE
-from tests.support.formation_run import run_to_end
+from tests.support.formation_run import run_all_to_end
 from tests.support.scenarios import scenario_dict, write_scenario
 
 pytestmark = pytest.mark.processes
@@ -25,8 +25,11 @@ SWITCHES_PER_MINUTE = 6
 """"No more than a few switches per UAV per minute"."""
 
 
-def fly(tmp: Path, name: str) -> tuple[Path, dict[str, Any]]:
-    out, code, output = run_to_end(tmp, scenario_dict(name), name, "--no-plots")
+FLOWN = ("case3-forward", "case3-forward-auto", "wedge-turn")
+
+
+def flown(run: tuple[Path, int, str]) -> tuple[Path, dict[str, Any]]:
+    out, code, output = run
     assert code == 0, output
     return out, json.loads((out / "metrics.json").read_text())
 
@@ -36,9 +39,18 @@ def followers(metrics: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 @pytest.fixture(scope="module")
-def forward(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, dict[str, Any]]]:
-    tmp = tmp_path_factory.mktemp("forward")
-    return {name: fly(tmp, name) for name in ("case3-forward", "case3-forward-auto")}
+def flights(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, int, str]]:
+    """The module's lockstep flights, side by side (the load changes nothing)."""
+    tmp = tmp_path_factory.mktemp("flights")
+    runs = [(scenario_dict(name), name, "--no-plots") for name in FLOWN]
+    return dict(zip(FLOWN, run_all_to_end(tmp, runs, at_once=3), strict=True))
+
+
+@pytest.fixture(scope="module")
+def forward(
+    flights: dict[str, tuple[Path, int, str]],
+) -> dict[str, tuple[Path, dict[str, Any]]]:
+    return {name: flown(flights[name]) for name in ("case3-forward", "case3-forward-auto")}
 
 
 README_FIGURES: dict[str, dict[int, tuple[float | None, float, float, int]]] = {
@@ -120,8 +132,8 @@ def test_fixed_references_lose_uavs_that_auto_brings_back(
         ]
 
 
-def test_the_wedge_holds_through_every_turn(tmp_path: Path) -> None:
-    out, metrics = fly(tmp_path, "wedge-turn")
+def test_the_wedge_holds_through_every_turn(flights: dict[str, tuple[Path, int, str]]) -> None:
+    out, metrics = flown(flights["wedge-turn"])
     scenario = load_scenario(out / "scenario.yaml")
     errors = position_errors(scenario, read_truth(out / "truth.csv"))
     for v in followers(metrics):
