@@ -24,7 +24,7 @@ from mavlink_dialect.setpoint import ned_to_velocity_frame
 from mavlink_dialect.signing_keys import KEY_BYTES
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import TLOG_FILE, format_truth_row
-from tests.support.formation_run import live_formation, run_to_end
+from tests.support.formation_run import live_formation, start_to_end
 from tests.support.processes import FORMATION
 from tests.support.scenarios import scenario_dict, write_scenario
 
@@ -63,11 +63,12 @@ def test_case1_signed_in_memory_flies_the_unsigned_truth(tmp_path: Path) -> None
 def test_case1_signed_over_processes_is_the_unsigned_run_and_its_tlog_is_signed(
     tmp_path: Path,
 ) -> None:
-    out, code, output = run_to_end(tmp_path, signed_case1(tmp_path), "signed", "--no-plots")
-    assert code == 0, output
+    flying = start_to_end(tmp_path, signed_case1(tmp_path), "signed", "--no-plots")
     # The unsigned truth, in memory (an unsigned run over processes flies it byte for
-    # byte: tests/test_inmemory_formation.py).
+    # byte: tests/test_inmemory_formation.py), while the signed run flies.
     unsigned, _ = truth_in_memory(write_scenario(tmp_path, scenario_dict("case1"), "u.yaml"))
+    out, code, output = flying.result()
+    assert code == 0, output
     assert (out / "truth.csv").read_bytes() == unsigned
     counters = json.loads((out / "counters.json").read_text())
     plant = counters.get("plant", counters)
