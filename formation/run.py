@@ -282,9 +282,9 @@ def _results(
     command_wall_s: float | None = None,
 ) -> dict[str, Any] | None:
     """metrics.json and the plots from the run directory, and the summary on the terminal."""
+    from formation.extras import EXTRA, available
     from formation.metrics import compute_metrics
     from formation.metrics_files import write_metrics
-    from formation.plots import make_all_plots
     from formation.run_records import read_statuses, read_truth
     from formation.summary import format_summary
 
@@ -311,7 +311,11 @@ def _results(
     write_metrics(run_dir, metrics)
     print(format_summary(metrics), file=terminal)
     print(f"\nrun directory: {run_dir}", file=terminal)
-    if plots:
+    if plots and not available("matplotlib"):
+        print(f"plots: skipped (matplotlib is not installed: {EXTRA})", file=terminal)
+    elif plots:
+        from formation.plots import make_all_plots
+
         made = make_all_plots(run_dir, scenario, truth, statuses)
         print("plots: " + ", ".join(p.name for p in made), file=terminal)
     return metrics
