@@ -299,7 +299,7 @@ def format_bounds(b: Any) -> str:
 def cmd_report(args: argparse.Namespace) -> int:
     from formation.run import report
 
-    report(Path(args.run_dir))
+    report(Path(args.run_dir), plots=not args.no_plots)
     return 0
 
 
@@ -338,6 +338,9 @@ BUDGET_FLAGS = ("--seeds", "--duration", "--bisection-steps", "--max-delay")
 
 
 def cmd_latency_budget(args: argparse.Namespace) -> int:
+    from formation.extras import require
+
+    require("formation latency-budget", "matplotlib", "cvxpy", "clarabel")
     from formation.latency_budget import SimulationSettings
     from formation.latency_budget_report import run_latency_budget
 
@@ -505,6 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     rep = sub.add_parser("report", help="metrics.json and plots of a run directory")
     rep.add_argument("run_dir", metavar="DIR")
+    rep.add_argument("--no-plots", action="store_true", help="metrics.json and the summary only")
     rep.set_defaults(func=cmd_report)
 
     tlog = sub.add_parser("tlog", help="a run's MAVLink log as text, formation dialect included")

@@ -1,0 +1,144 @@
+"""The docker engine for tests: whether there is one, the compose tool, the project's
+image built as a user without a registry builds it, and compose projects that are
+always taken down.
+
+The image: ``docker/base-image.sh`` (a Debian bookworm from Debian's packages, cached by
+its tag), ``docker/wheels.sh`` (the project's wheel and its dependencies' built on the
+host at the versions this environment runs, so that the containers compute what the
+host does, bit for bit), and ``docker/Dockerfile`` with
+``--build-arg BASE_IMAGE``: nothing inside the build reaches the network.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+BASE_TAG = os.environ.get("FORMATION_BASE_IMAGE", "formation-sitl-base:bookworm")
+IMAGE = "formation-sitl:test"
+WHEELS = REPO / "docker" / "wheels"
+
+
+def _run(args: list[str], timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(args, capture_output=True, text=True, timeout=timeout_s, check=False)
+
+
+@functools.cache
+def engine_problem() -> str | None:
+    """Why the tests cannot use a docker engine here, or None when they can."""
+    if shutil.which("docker") is None:
+        return "no docker command on this machine"
+    try:
+        info = _run(["docker", "info", "--format", "{{.ServerVersion}}"], 30)
+    except subprocess.TimeoutExpired:
+        return "docker info did not answer within 30 s"
+    if info.returncode != 0 or not info.stdout.strip():
+        said = (info.stderr.strip().splitlines() or ["no server version"])[-1]
+        return f"docker info failed: {said}"
+    if compose_command() is None:
+        return "neither `docker compose` nor `docker-compose` is installed"
+    return None
+
+
+@functools.cache
+def compose_command() -> tuple[str, ...] | None:
+    """``docker compose`` (the plugin) where it is, else ``docker-compose``."""
+    with contextlib.suppress(OSError, subprocess.TimeoutExpired):
+        if _run(["docker", "compose", "version"], 30).returncode == 0:
+            return ("docker", "compose")
+    if shutil.which("docker-compose") is not None:
+        return ("docker-compose",)
+    return None
+
+
+def needs_engine() -> pytest.MarkDecorator:
+    problem = engine_problem()
+    return pytest.mark.skipif(problem is not None, reason=f"no docker engine: {problem}")
+
+
+def _base_image() -> str:
+    if _run(["docker", "image", "inspect", BASE_TAG]).returncode == 0:
+        return BASE_TAG
+    if os.geteuid() != 0:
+        pytest.skip(f"the base image {BASE_TAG} is missing and docker/base-image.sh needs root")
+    built = _run(["bash", str(REPO / "docker" / "base-image.sh"), BASE_TAG], 900)
+    assert built.returncode == 0, built.stdout + built.stderr
+    return BASE_TAG
+
+
+def build_wheels() -> list[Path]:
+    """``docker/wheels.sh`` with this Python: the project's wheel and its runtime
+    dependencies', at the versions installed here."""
+    built = _run(["bash", str(REPO / "docker" / "wheels.sh"), sys.executable], 900)
+    assert built.returncode == 0, built.stdout + built.stderr
+    return sorted(WHEELS.glob("*/*.whl"))
+
+
+@functools.cache
+def formation_image() -> str:
+    """The project's image, built once per test session (docker caches its layers)."""
+    base = _base_image()
+    build_wheels()
+    args = ["docker", "build", "--quiet", "-f", str(REPO / "docker" / "Dockerfile")]
+    args += ["-t", IMAGE, "--build-arg", f"BASE_IMAGE={base}", str(REPO)]
+    built = _run(args, 1200)
+    assert built.returncode == 0, built.stdout + built.stderr
+    return IMAGE
+
+
+@dataclass
+class ComposeProject:
+    name: str
+    file: Path
+
+    def command(self, *args: str) -> list[str]:
+        tool = compose_command()
+        assert tool is not None
+        return [*tool, "-p", self.name, "-f", str(self.file), *args]
+
+    def run(self, *args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
+        return _run(self.command(*args), timeout_s)
+
+    def container(self, service: str) -> str:
+        """The container id of ``service`` (asked of docker itself: the compose tool
+        takes seconds to start on a loaded machine)."""
+        labels = [f"com.docker.compose.project={self.name}"]
+        labels.append(f"com.docker.compose.service={service}")
+        args = ["docker", "ps", "-a", "-q", "--no-trunc"]
+        found = _run([*args, *(a for label in labels for a in ("--filter", f"label={label}"))])
+        assert found.returncode == 0 and found.stdout.strip(), found.stdout + found.stderr
+        return found.stdout.split()[0]
+
+    def logs(self) -> str:
+        return self.run("logs", "--no-color").stdout
+
+
+@contextlib.contextmanager
+def compose_project(name: str, file: Path) -> Iterator[ComposeProject]:
+    """A compose project, taken down (containers, network) however the block ends."""
+    project = ComposeProject(name, file)
+    try:
+        yield project
+    finally:
+        project.run("down", "--volumes", "--timeout", "5", timeout_s=120)
+
+
+def docker(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return _run(["docker", *args], timeout_s)
+
+
+def writable_by_image(path: Path) -> None:
+    """The image's user (1000) writes the run directory: give it the folder."""
+    path.mkdir(parents=True, exist_ok=True)
+    if os.geteuid() == 0:
+        os.chown(path, 1000, 1000)
