@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 import yaml
 
+from formation.cli import build_parser
 from formation.compose import ComposeOptions, render_compose
 from formation.compose_cli import SOURCE_TREE
 from formation.scenario import load_scenario, load_scenario_mapping
@@ -71,6 +72,12 @@ def test_every_scenario_gets_one_container_per_process(tmp_path: Path, config: s
         assert "./compose.scenario.yaml:/formation/scenario.yaml:ro" in service["volumes"]
         assert service["init"] is True
         assert service["user"] == "${FORMATION_UID:-1000}:${FORMATION_GID:-1000}"
+        args = build_parser().parse_args(service["command"])  # flags the CLI has
+        assert args.command in {"plant", "companion"}
+        assert args.scenario == "/formation/scenario.yaml"
+        assert args.lockstep if args.command == "plant" else args.lockstep_flag
+    companion = build_parser().parse_args(services[f"companion-{with_companion[0]}"]["command"])
+    assert companion.camera_host == "0.0.0.0"  # its container's address may change
     assert document["networks"] == {"formation": {}}
     assert (tmp_path / "runs").is_dir()  # made here, not by docker as root
 

@@ -23,6 +23,8 @@ from typing import Any
 import pytest
 
 from tests.support.docker import (
+    BASE_TAG,
+    REPO,
     compose_project,
     docker,
     formation_image,
@@ -103,6 +105,19 @@ def test_case1_in_compose_flies_the_host_runs_truth_byte_for_byte(
     for ours, theirs in zip(metrics["vehicles"], host_metrics["vehicles"], strict=True):
         assert ours["rms_error_last_10s_m"] == theirs["rms_error_last_10s_m"]
     assert (run / "trajectories_3d.png").stat().st_size > 10_000
+
+
+def test_the_checked_in_compose_file_is_valid_and_builds_without_a_registry(image: str) -> None:
+    """docker/compose.yaml, as a user runs it: the base image named by
+    FORMATION_BASE_IMAGE, the wheels of docker/wheels.sh (built with the image)."""
+    base = {"FORMATION_BASE_IMAGE": BASE_TAG}
+    with compose_project(project_name(), REPO / "docker" / "compose.yaml") as project:
+        valid = project.run("config", "--quiet", env=base)
+        assert valid.returncode == 0, valid.stdout + valid.stderr
+        built = project.run("build", "plant", timeout_s=900, env=base)
+        assert built.returncode == 0, built.stdout + built.stderr
+    run = docker("run", "--rm", "formation-sitl", "check", "/opt/formation/configs/case1.yaml")
+    assert run.returncode == 0 and "valid (4 UAVs" in run.stdout, run.stdout + run.stderr
 
 
 @dataclass

@@ -29,8 +29,16 @@ IMAGE = "formation-sitl:test"
 WHEELS = REPO / "docker" / "wheels"
 
 
-def _run(args: list[str], timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(args, capture_output=True, text=True, timeout=timeout_s, check=False)
+def _run(
+    args: list[str], timeout_s: float = 60.0, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    environment = {**os.environ, **(env or {})}
+    if os.geteuid() != 0:  # the containers write the run folder as this user
+        environment.setdefault("FORMATION_UID", str(os.getuid()))
+        environment.setdefault("FORMATION_GID", str(os.getgid()))
+    return subprocess.run(
+        args, capture_output=True, text=True, timeout=timeout_s, check=False, env=environment
+    )
 
 
 @functools.cache
@@ -106,8 +114,10 @@ class ComposeProject:
         assert tool is not None
         return [*tool, "-p", self.name, "-f", str(self.file), *args]
 
-    def run(self, *args: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
-        return _run(self.command(*args), timeout_s)
+    def run(
+        self, *args: str, timeout_s: float = 120.0, env: dict[str, str] | None = None
+    ) -> subprocess.CompletedProcess[str]:
+        return _run(self.command(*args), timeout_s, env)
 
     def container(self, service: str) -> str:
         """The container id of ``service`` (asked of docker itself: the compose tool
@@ -138,7 +148,8 @@ def docker(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[s
 
 
 def writable_by_image(path: Path) -> None:
-    """The image's user (1000) writes the run directory: give it the folder."""
+    """The containers' user writes the run directory: as root, give the image's own
+    user (1000) the folder; otherwise the containers run as this user (``_run``)."""
     path.mkdir(parents=True, exist_ok=True)
     if os.geteuid() == 0:
         os.chown(path, 1000, 1000)
