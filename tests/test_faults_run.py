@@ -22,7 +22,7 @@ from formation.scenario import load_scenario, load_scenario_mapping
 from mavlink_dialect.generated import formation as mavlink
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import format_truth_row
-from tests.support.formation_run import RunSpec, run_all_to_end, run_to_end
+from tests.support.formation_run import RunSpec, run_to_end, start_all_to_end
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import CONFIGS, scenario_dict, write_scenario
@@ -46,7 +46,12 @@ def by_sysid(metrics: dict[str, Any]) -> dict[int, dict[str, Any]]:
 
 def in_memory_truth(run_dir: Path) -> bytes:
     """The truth trace of the run directory's scenario flown in one process, no sockets."""
-    formation = InMemoryFormation.from_scenario(load_scenario(run_dir / "scenario.yaml"))
+    return in_memory_truth_of(run_dir / "scenario.yaml")
+
+
+def in_memory_truth_of(scenario: Path) -> bytes:
+    """The truth trace of a scenario file flown in one process, no sockets."""
+    formation = InMemoryFormation.from_scenario(load_scenario(scenario))
     rows = []
     for _ in range(formation.plant.config.steps):
         formation.step()
@@ -62,12 +67,15 @@ def test_impaired_links_fly_the_formation_lose_what_they_say_and_repeat(tmp_path
         (data, "a", *gcs, "--no-plots"),
         (data, "b", *gcs, "--duration", "8", "--no-plots"),
     ]
-    (a, code_a, out_a), (b, code_b, out_b) = run_all_to_end(tmp_path, runs)  # side by side
+    flying = start_all_to_end(tmp_path, runs)  # side by side
+    expected = in_memory_truth_of(tmp_path / "a.yaml")  # meanwhile
+    (a, code_a, out_a), (b, code_b, out_b) = (run.result() for run in flying)
     assert (code_a, code_b) == (0, 0), out_a + out_b
     rerun = (b / "truth.csv").read_bytes()  # lockstep: a shorter rerun is a prefix
     truth = (a / "truth.csv").read_bytes()
     assert len(rerun) > 300_000 and truth.startswith(rerun)
-    assert truth == in_memory_truth(a)  # the whole run, as the cores alone fly it
+    assert load_scenario(a / "scenario.yaml") == load_scenario(tmp_path / "a.yaml")
+    assert truth == expected  # the whole run, as the cores alone fly it
     m = json_of(a / "metrics.json")
     assert m["settle_threshold_m"] == 1.0
     assert m["late_or_missed_steps"] == 0  # a lost or late answer never stalls a step
@@ -90,12 +98,15 @@ def test_scripted_events_fail_over_and_recover_and_equal_the_in_memory_run(
 ) -> None:
     data = config("events")
     runs: list[RunSpec] = [(data, "a", "--no-plots"), (data, "b", "--duration", "20", "--no-plots")]
-    (a, code_a, out_a), (b, code_b, out_b) = run_all_to_end(tmp_path, runs)  # side by side
+    flying = start_all_to_end(tmp_path, runs)  # side by side
+    expected = in_memory_truth_of(tmp_path / "a.yaml")  # meanwhile
+    (a, code_a, out_a), (b, code_b, out_b) = (run.result() for run in flying)
     assert (code_a, code_b) == (0, 0), out_a + out_b
     truth = (a / "truth.csv").read_bytes()
     assert truth.startswith((b / "truth.csv").read_bytes())
     # One process, no sockets, the same cores: kill and restart land on the same step.
-    assert truth == in_memory_truth(a)
+    assert load_scenario(a / "scenario.yaml") == load_scenario(tmp_path / "a.yaml")
+    assert truth == expected
     assert json_of(a / "metrics.json")["late_or_missed_steps"] == 0
 
     counters = json_of(a / "counters.json")["vehicles"]

@@ -1,6 +1,6 @@
 """``formation run`` for tests: to its end (``run_to_end``; several side by side,
-``run_all_to_end``; in the background, ``start_to_end``), or a real-time one for
-ground-station tests, always stopped (``live_formation``)."""
+``run_all_to_end``; in the background, ``start_to_end`` and ``start_all_to_end``), or
+a real-time one for ground-station tests, always stopped (``live_formation``)."""
 
 from __future__ import annotations
 
@@ -67,22 +67,29 @@ def run_all_to_end(tmp: Path, runs: Sequence[RunSpec], at_once: int = 2) -> list
     For lockstep runs only: they fly the same truth whatever the load (a real-time run
     would not). Each scenario gets its ports before any starts.
     """
+    return [future.result() for future in start_all_to_end(tmp, runs, at_once)]
+
+
+def start_all_to_end(
+    tmp: Path, runs: Sequence[RunSpec], at_once: int = 2
+) -> list[Future[RunResult]]:
+    """``run_all_to_end`` in the background: each run's result once it ends, so that a
+    test can compute meanwhile what it compares them with. Each scenario is written
+    (``tmp/NAME.yaml``) before this returns."""
     paths = [write_scenario(tmp, data, f"{name}.yaml") for data, name, *_ in runs]
-    with ThreadPoolExecutor(max_workers=at_once) as pool:
-        futures = [
-            pool.submit(_run, path, tmp / name, tuple(extra))
-            for path, (_, name, *extra) in zip(paths, runs, strict=True)
-        ]
-        return [future.result() for future in futures]
+    pool = ThreadPoolExecutor(max_workers=at_once)
+    futures = [
+        pool.submit(_run, path, tmp / name, tuple(extra))
+        for path, (_, name, *extra) in zip(paths, runs, strict=True)
+    ]
+    pool.shutdown(wait=False)  # its threads end with the runs
+    return futures
 
 
 def start_to_end(tmp: Path, data: dict[str, Any], name: str, *extra: str) -> Future[RunResult]:
     """``run_to_end`` in the background: its result once it ends, so that a test can
     compute meanwhile what it compares the run with (a lockstep run only)."""
-    path = write_scenario(tmp, data, f"{name}.yaml")
-    pool = ThreadPoolExecutor(max_workers=1)
-    future = pool.submit(_run, path, tmp / name, extra)
-    pool.shutdown(wait=False)  # its thread ends with the run
+    (future,) = start_all_to_end(tmp, [(data, name, *extra)], at_once=1)
     return future
 
 
