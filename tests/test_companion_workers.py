@@ -26,11 +26,11 @@ from formation.cli import build_parser, main
 from formation.inmemory import InMemoryFormation
 from formation.scenario import load_scenario
 from formation.workers import AUTO_WORKERS_ABOVE_UAVS, groups, parse_per_process, per_process
-from tests.support.formation_run import run_to_end
+from tests.support.formation_run import start_to_end
 from tests.support.ports import free_udp_block
 from tests.support.processes import FORMATION, started, wait_until
 from tests.support.scenarios import ports_of, scenario_dict, write_scenario
-from tests.test_faults_run import companion_pid, config, in_memory_truth
+from tests.test_faults_run import companion_pid, config, in_memory_truth_of
 
 pytestmark = pytest.mark.processes
 
@@ -85,10 +85,14 @@ def test_workers_fly_the_same_truth_and_obey_scripted_kills(tmp_path: Path) -> N
     # events.yaml kills UAV 3's companion at 15 s and restarts it at 18 s; with two
     # per process, UAV 4's companion shares its worker and must fly on meanwhile.
     data = config("events")
-    out, code, output = run_to_end(tmp_path, data, "w", "--companions-per-process", "2")
+    flying = start_to_end(tmp_path, data, "w", "--companions-per-process", "2")
+    written = tmp_path / "w.yaml"
+    expected = in_memory_truth_of(written)  # while it flies: the run's scenario is this
+    out, code, output = flying.result()
     assert code == 0, output
     assert "companions: 2 per process, 2 processes" in output
-    assert (out / "truth.csv").read_bytes() == in_memory_truth(out)
+    assert load_scenario(out / "scenario.yaml") == load_scenario(written)
+    assert (out / "truth.csv").read_bytes() == expected
     assert sorted(p.name for p in out.glob("companion-worker-*.log")) == [
         "companion-worker-1.log",
         "companion-worker-2.log",
