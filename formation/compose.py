@@ -28,6 +28,11 @@ What is written, and why:
   link to that port of the docker host (``host.docker.internal``, Docker's host gateway),
   where QGroundControl, MAVProxy or MAVSDK listen as they do for PX4 SITL (UDP 14550);
   their replies come back on the same flow, so nothing is published.
+* **the camera as a container** (``--camera-process``): ``formation camera``, the
+  plant's camera model as a process of its own (as beside a real fleet), reading every
+  vehicle's link on the TCP endpoint the plant then serves for each (``serve_tcp:
+  all``) and sending the camera packets to ``companion-<sysid>``; the plant's own
+  camera is off.
 * **a healthcheck on the plant**: healthy while it writes its MAVLink log, so a stalled
   plant shows in ``docker ps``. The companions wait for the plant's container only
   (a lockstep plant does not step until it has heard them all).
@@ -59,6 +64,7 @@ from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping
 RUNS_IN_CONTAINER = "/runs"
 SCENARIO_IN_CONTAINER = "/formation/scenario.yaml"
 PLANT_SERVICE = "plant"
+CAMERA_SERVICE = "camera"
 NETWORK = "formation"
 HOST_GATEWAY = "host.docker.internal"
 CONTAINER_USER = "${FORMATION_UID:-1000}:${FORMATION_GID:-1000}"
@@ -84,10 +90,16 @@ class ComposeOptions:
     """Send the ground-station link to this UDP port of the docker host."""
     build_context: Path | None = None
     """The project's source tree: with it, the compose file can build the image."""
+    camera_process: bool = False
+    """The camera as a container of its own (``formation camera``, as beside a real
+    fleet): the plant's camera off, every vehicle's link served on TCP for it."""
 
 
-def container_scenario(data: dict[str, Any], where: str) -> dict[str, Any]:
-    """The scenario mapping as the containers fly it (only its network changed), after
+def container_scenario(
+    data: dict[str, Any], where: str, camera_process: bool = False
+) -> dict[str, Any]:
+    """The scenario mapping as the containers fly it (only its network changed, and with
+    ``camera_process`` the plant's camera off and every link served on TCP), after
     refusing what compose cannot do."""
     for i, event in enumerate(data.get("events") or ()):
         if isinstance(event, dict) and event.get("kind") in PROCESS_EVENTS:
@@ -104,6 +116,9 @@ def container_scenario(data: dict[str, Any], where: str) -> dict[str, Any]:
     out = dict(data)
     network = dict(out.get("network") or {})
     network.update(host="0.0.0.0", companion_host="companion-{sysid}")
+    if camera_process:
+        network["serve_tcp"] = "all"
+        out["camera"] = {**(out.get("camera") or {}), "enabled": False}
     out["network"] = network
     return out
 
@@ -193,6 +208,17 @@ def compose_document(
             "restart": restart,
             "depends_on": [PLANT_SERVICE],
         }
+    if options.camera_process:
+        command = ["camera", "--scenario", SCENARIO_IN_CONTAINER]
+        for i, vehicle in enumerate(scenario.vehicles):
+            command += ["--vehicle", f"{vehicle.sysid}=tcp:{PLANT_SERVICE}:{scenario.tcp_port(i)}"]
+        command += ["--stats", f"{run_dir}/camera.json"]
+        services[CAMERA_SERVICE] = {
+            **common,
+            "command": command,
+            "restart": restart,
+            "depends_on": [PLANT_SERVICE],
+        }
     return {"services": services, "networks": {NETWORK: {}}}
 
 
@@ -228,7 +254,7 @@ def render_compose(
     in them relative to ``out``'s folder; the header names the paths as given)."""
     data = load_scenario_mapping(scenario_path)
     data.update(overrides or {})
-    data = container_scenario(data, str(scenario_path))
+    data = container_scenario(data, str(scenario_path), options.camera_process)
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}
     scenario = validate(Scenario, data, str(scenario_path), given)
     scenario_file = out.with_name(f"{out.stem}.scenario.yaml")

@@ -43,6 +43,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         metavar="PORT",
         help="send the ground-station link to this UDP port of the docker host (e.g. 14550)",
     )
+    compose.add_argument(
+        "--camera-process",
+        action="store_true",
+        help="the camera as a container of its own (formation camera on each vehicle's "
+        "TCP link), the plant's camera off",
+    )
     clock = compose.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
     clock.add_argument("--realtime", dest="lockstep", action="store_false")
@@ -69,11 +75,13 @@ def cmd_compose(args: argparse.Namespace) -> int:
         lockstep=args.lockstep,
         gcs_port=args.gcs_port,
         build_context=build,
+        camera_process=args.camera_process,
     )
     files = write_compose(scenario_path, out, options, _overrides(args), _flags(args))
     scenario = files.parsed
     count = sum(1 for v in scenario.vehicles if v.companion)
-    print(f"{out}: plant and {count} companions of {scenario.name}; {files.scenario_file}")
+    camera = ", the camera" if args.camera_process else ""
+    print(f"{out}: plant{camera} and {count} companions of {scenario.name}; {files.scenario_file}")
     print(f"  docker compose -p {scenario.name.lower()} -f {out} up --exit-code-from plant")
     print(f"  formation report {Path(args.runs) / scenario.name}")
     return 0
@@ -90,6 +98,8 @@ def _flags(args: argparse.Namespace) -> str:
         words += ["--runs", args.runs]
     if args.gcs_port is not None:
         words += ["--gcs-port", str(args.gcs_port)]
+    if args.camera_process:
+        words.append("--camera-process")
     if not args.lockstep:
         words.append("--realtime")
     if args.seed is not None:

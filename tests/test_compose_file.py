@@ -109,6 +109,22 @@ def test_clock_overrides_and_the_ground_station_port(tmp_path: Path) -> None:
     assert "--gcs-port 14551 --realtime --seed 3 --duration 12`" in header
 
 
+def test_the_camera_as_a_container_of_its_own(tmp_path: Path) -> None:
+    code, output, document = compose(tmp_path, CONFIGS / "case1.yaml", "--camera-process")
+    assert code == 0, output
+    flown = load_scenario(tmp_path / "compose.scenario.yaml")
+    assert not flown.camera.enabled  # the plant's camera is off
+    assert flown.network.serve_tcp == "all"
+    camera = document["services"]["camera"]
+    args = build_parser().parse_args(camera["command"])
+    assert args.command == "camera"
+    assert args.vehicle == [f"{s}=tcp:plant:{5760 + 10 * i}" for i, s in enumerate((1, 2, 3, 4))]
+    assert args.stats == "/runs/case1/camera.json"
+    assert camera["depends_on"] == ["plant"]
+    for i in range(4):
+        assert flown.tcp_port(i) == 5760 + 10 * i
+
+
 def test_what_compose_cannot_do_is_refused_in_one_line(tmp_path: Path) -> None:
     kill = {"t_s": 5.0, "uav": 2, "kind": "companion_kill"}
     with_host = scenario_dict("case1")

@@ -107,6 +107,34 @@ def test_case1_in_compose_flies_the_host_runs_truth_byte_for_byte(
     assert (run / "trajectories_3d.png").stat().st_size > 10_000
 
 
+def test_the_camera_as_a_container_of_its_own_flies_case1(tmp_path: Path, image: str) -> None:
+    """``formation compose --camera-process``: the plant's camera off, ``formation camera``
+    in its own container reading every vehicle's TCP link."""
+    scenario = write_scenario(tmp_path, scenario_dict("case1", duration_s=15.0))
+    file = generate(tmp_path, scenario, image, "--camera-process")
+    with compose_project(project_name(), file) as project:
+        up = project.run("up", "--no-build", "--exit-code-from", "plant", timeout_s=600)
+        logs = project.logs()
+    assert up.returncode == 0, up.stdout + up.stderr + logs
+    run = tmp_path / "runs" / "case1"
+    counters = json_of(run / "counters.json")
+    assert counters["steps"] == 1500
+    assert counters["plant"].get("camera_detections", 0) == 0  # the plant's camera was off
+    camera = json_of(run / "camera.json")
+    assert camera["frames"] > 1000, camera  # one a step, once the streams were answered
+    assert camera["detections"]["detected"] >= 0.99 * 12 * camera["frames"], camera
+    report = subprocess.run(
+        [*FORMATION, "report", str(run), "--no-plots"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert report.returncode == 0, report.stdout + report.stderr
+    for v in json_of(run / "metrics.json")["vehicles"]:
+        assert v["settling_time_s"] is not None and v["settling_time_s"] < 10.0, v
+
+
 def test_the_checked_in_compose_file_is_valid_and_builds_without_a_registry(image: str) -> None:
     """docker/compose.yaml, as a user runs it: the base image named by
     FORMATION_BASE_IMAGE, the wheels of docker/wheels.sh (built with the image)."""
