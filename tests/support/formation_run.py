@@ -32,17 +32,25 @@ class LiveRun:
 
 @contextlib.contextmanager
 def live_formation(
-    tmp: Path, base: str = "case1", duration_s: float = 300.0, **changes: Any
+    tmp: Path,
+    base: str = "case1",
+    duration_s: float = 300.0,
+    *,
+    plots: bool = False,
+    **changes: Any,
 ) -> Iterator[LiveRun]:
     """``formation run`` in real time with its ground-station link aimed at a free port.
 
-    Stopped with SIGINT (as Ctrl-C) when the block ends.
+    Stopped with SIGINT (as Ctrl-C) when the block ends. Without its plots unless
+    ``plots`` (no test of a live run looks at them; they cost seconds as it ends).
     """
     path = write_scenario(tmp, scenario_dict(base, duration_s=duration_s, **changes))
     gcs_port = free_udp_block(1)
     run_dir = tmp / "run"
     args = [*FORMATION, "run", str(path), "--realtime", "--out", str(run_dir)]
     args += ["--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+    if not plots:
+        args.append("--no-plots")
     with started(args, tmp, "formation-run") as process:
         yield LiveRun(process, run_dir, path, gcs_port, ports_of(path)[0])
         process.signal(signal.SIGINT)
