@@ -49,7 +49,7 @@ def test_the_networked_lockstep_run_is_the_in_memory_run_byte_for_byte(tmp_path:
     path = write_scenario(tmp_path, scenario_dict("case1", duration_s=3.0))
     out = tmp_path / "net"
     subprocess.run(
-        [*FORMATION, "run", str(path), "--out", str(out)],
+        [*FORMATION, "run", str(path), "--out", str(out), "--no-plots"],
         check=True, capture_output=True, timeout=300,
     )  # fmt: skip
     formation = InMemoryFormation.from_scenario(load_scenario(out / "scenario.yaml"))
