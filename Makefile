@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "Python >= 3.11 is needed")'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,analysis]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,analysis,sweep]'
 	# MAVProxy without the map/3-D stack it declares (see pyproject.toml).
 	$(BIN)/python -m pip install --quiet --no-deps 'MAVProxy==1.8.75'
 	$(MAKE) --no-print-directory bytecode

@@ -16,7 +16,7 @@ from typing import Any, get_args
 
 from pydantic import ValidationError
 
-from formation import camera_cli, compose_cli
+from formation import camera_cli, compose_cli, sweep_cli
 from formation.config_loading import ConfigError
 from formation.parent_watch import ParentWatch
 from formation.workers import AUTO_WORKERS_ABOVE_UAVS, PerProcess, parse_per_process
@@ -555,6 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(func=cmd_bench)
     camera_cli.add_parser(sub)
     compose_cli.add_parser(sub)
+    sweep_cli.add_parsers(sub)
     _add_latency_budget(sub)
     return parser
 

@@ -28,7 +28,8 @@ def test_latency_budget_without_cvxpy_is_one_line_and_exit_2(
 def test_the_plant_and_a_companion_import_no_analysis_package() -> None:
     code = (
         "import sys, formation.cli, sitl_plant.runner, companion.runner, formation.run\n"
-        "heavy = sorted(m for m in ('matplotlib', 'cvxpy', 'clarabel') if m in sys.modules)\n"
+        "extras = ('matplotlib', 'cvxpy', 'clarabel', 'distributed', 'pyarrow', 'optuna')\n"
+        "heavy = sorted(m for m in extras if m in sys.modules)\n"
         "print(heavy)"
     )
     done = subprocess.run(
