@@ -35,6 +35,28 @@ def add_parsers(subparsers: Any) -> None:
     sweep.add_argument("--no-report", action="store_true", help="leave the report to sweep-report")
     sweep.set_defaults(func=cmd_sweep)
 
+    tune = subparsers.add_parser(
+        "tune",
+        help="tune gains with Optuna (TPE) over training seeds, check them on held-out seeds",
+        epilog="formation/tune.py gives the objective; exit status: 0 done, 2 bad input",
+    )
+    tune.add_argument("scenario", metavar="SCENARIO")
+    tune.add_argument(
+        "--param",
+        dest="params",
+        action="append",
+        required=True,
+        metavar="KEY=LOW:HIGH",
+        help="a scenario key path and its range (repeat)",
+    )
+    tune.add_argument("--trials", type=int, required=True, metavar="N", help="trials in all")
+    tune.add_argument("--seeds", required=True, metavar="A:B", help="training seeds A..B-1")
+    tune.add_argument("--holdout", required=True, metavar="C:D", help="held-out seeds C..D-1")
+    tune.add_argument("--workers", type=int, metavar="N", help="local workers (default: cores)")
+    tune.add_argument("--out", metavar="DIR", help="default runs/tune-NAME-UTCTIME")
+    tune.add_argument("--duration", type=float, metavar="S", help="override duration_s")
+    tune.set_defaults(func=cmd_tune)
+
     report = subparsers.add_parser(
         "sweep-report", help="success rates, percentiles and plots of a sweep's results table"
     )
@@ -80,6 +102,37 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if not args.no_report:
         _report(out)
     return 1 if outcome.failed else 0
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    import os
+
+    from formation.extras import require
+    from formation.scenario import load_scenario_mapping
+    from formation.sweep_grid import parse_seeds
+
+    require("formation tune", "distributed", "optuna")
+    from formation.tune import parse_param, tune
+
+    params = [parse_param(text) for text in args.params]
+    seeds, holdout = parse_seeds(args.seeds), parse_seeds(args.holdout)
+    scenario_path = Path(args.scenario)
+    name = load_scenario_mapping(scenario_path).get("name", scenario_path.stem)
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    out = Path(args.out) if args.out else Path("runs") / f"tune-{name}-{stamp}"
+    workers = args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
+    overrides = {"duration_s": args.duration} if args.duration is not None else {}
+    result = tune(
+        scenario_path, params, args.trials, seeds, holdout, out,
+        workers=workers, overrides=overrides,
+    )  # fmt: skip
+    print(f"{out}: {result['trials']} trials; best on the training seeds "
+          f"{result['best_training_value']:.4f} with {result['best_params']}")  # fmt: skip
+    print(f"  held-out seeds {args.holdout}: tuned {result['holdout_value_tuned']:.4f}, "
+          f"the scenario's own {result['scenario_params']} "
+          f"{result['holdout_value_scenario']:.4f}")  # fmt: skip
+    print(f"  {out / 'tuned.yaml'}")
+    return 0
 
 
 def _report(out: Path) -> None:
