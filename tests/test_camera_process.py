@@ -87,7 +87,6 @@ def test_the_camera_process_over_tcp_and_udp_flies_case1_as_the_plants_camera(
             args = [*FORMATION, "companion", "--scenario", str(path), "--uav", str(sysid)]
             stack.enter_context(started(args, tmp_path, f"companion-{sysid}"))
         with started(plant_args, tmp_path, "plant") as plant:
-            reference_m = reference_rms_m(path)  # in memory, while the processes fly
             assert plant.wait(180) == 0, plant.output()
         camera.signal(signal.SIGINT)
         assert camera.wait(30) == 0, camera.output()
@@ -124,6 +123,7 @@ def test_the_camera_process_over_tcp_and_udp_flies_case1_as_the_plants_camera(
     for v in metrics["vehicles"]:
         assert v["settling_time_s"] is not None and v["settling_time_s"] < 10.0, v
     rms_m = metrics["formation_rms_error_last_10s_m"]
+    reference_m = reference_rms_m(path)
     assert rms_m <= 1.5 * reference_m, (rms_m, reference_m)
 
 
