@@ -24,9 +24,7 @@ ENV VIRTUAL_ENV=/opt/formation \
     PATH=/opt/formation/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    PIP_NO_CACHE_DIR=1 \
-    MPLBACKEND=Agg \
-    MPLCONFIGDIR=/tmp/matplotlib
+    PIP_NO_CACHE_DIR=1
 RUN python3 -m venv /opt/formation
 
 # Runtime dependencies only (no pytest, ruff, mypy, MAVProxy, MAVSDK). Offline, the

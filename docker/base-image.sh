@@ -30,12 +30,17 @@ if [[ $(id -u) != 0 ]]; then
     exit 1
 fi
 if ! command -v debootstrap >/dev/null; then
+    if ! command -v apt-get >/dev/null; then
+        echo "base-image: no debootstrap, and no apt-get to install it with" >&2
+        exit 1
+    fi
     echo "base-image: installing debootstrap (apt-get)" >&2
+    DEBIAN_FRONTEND=noninteractive apt-get update -q >/dev/null
     DEBIAN_FRONTEND=noninteractive apt-get install -y -q debootstrap >/dev/null
 fi
 
 root="$(mktemp -d "${TMPDIR:-/tmp}/formation-base.XXXXXX")"
-trap 'rm -rf "$root"' EXIT
+trap 'rm -rf --one-file-system "$root"' EXIT
 echo "base-image: debootstrap $suite from $mirror (about a minute)" >&2
 debootstrap --variant=minbase --include=python3,python3-venv,python3-pip \
     "$suite" "$root/fs" "$mirror" >"$root/debootstrap.log" 2>&1 || {

@@ -5,12 +5,20 @@
 # versions the given Python's environment has installed (so that a container computes
 # what the host does, bit for bit).
 #
-#   docker/wheels.sh [PYTHON]        # default .venv/bin/python (make creates it)
+#   docker/wheels.sh [PYTHON [WHEELS_DIR]]   # default .venv/bin/python, docker/wheels
+#
+# The image's Python is 3.11 (Debian bookworm's, or python:3.11-slim): PYTHON must be
+# a 3.11 too, or its compiled wheels do not install there.
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 python="${1:-$repo/.venv/bin/python}"
 [[ -x "$python" ]] || python="$(command -v python3)"
-wheels="$repo/docker/wheels"
+wheels="${2:-$repo/docker/wheels}"
+version="$("$python" -c 'import sys; print("%d.%d" % sys.version_info[:2])')"
+if [[ "$version" != "3.11" ]]; then
+    echo "docker/wheels.sh: $python is Python $version; the image's is 3.11" >&2
+    exit 1
+fi
 work="$(mktemp -d "${TMPDIR:-/tmp}/formation-wheels.XXXXXX")"
 trap 'rm -rf "$work"' EXIT
 
@@ -27,4 +35,4 @@ mkdir -p "$wheels/deps" "$wheels/project"
 rm -f "$wheels"/deps/*.whl "$wheels"/project/*.whl
 mv "$work"/out/formation_sitl-*.whl "$wheels/project/"
 mv "$work"/out/*.whl "$wheels/deps/"
-echo "docker/wheels: $(ls "$wheels/deps" | grep -c '\.whl$') dependencies, $(ls "$wheels/project")"
+echo "$wheels: $(ls "$wheels/deps" | grep -c '\.whl$') dependencies, $(ls "$wheels/project")"

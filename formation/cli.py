@@ -340,7 +340,7 @@ BUDGET_FLAGS = ("--seeds", "--duration", "--bisection-steps", "--max-delay")
 def cmd_latency_budget(args: argparse.Namespace) -> int:
     from formation.extras import require
 
-    require("formation latency-budget", "matplotlib", "cvxpy", "clarabel")
+    require("formation latency-budget", "matplotlib", "cvxpy")  # Clarabel, else SCS
     from formation.latency_budget import SimulationSettings
     from formation.latency_budget_report import run_latency_budget
 

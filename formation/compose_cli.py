@@ -82,9 +82,27 @@ def cmd_compose(args: argparse.Namespace) -> int:
     count = sum(1 for v in scenario.vehicles if v.companion)
     camera = ", the camera" if args.camera_process else ""
     print(f"{out}: plant{camera} and {count} companions of {scenario.name}; {files.scenario_file}")
-    print(f"  docker compose -p {scenario.name.lower()} -f {out} up --exit-code-from plant")
-    print(f"  formation report {Path(args.runs) / scenario.name}")
+    # the commands of the file's header
+    for line in files.compose.splitlines()[2:7]:
+        print("  " + line.removeprefix("#").strip())
+    owner = _runs_owner_problem(Path(args.runs))
+    if owner:
+        print(f"note: {owner}")
     return 0
+
+
+def _runs_owner_problem(runs: Path) -> str | None:
+    """Why the containers' user may not write the run folder, or None."""
+    import os
+
+    uid = int(os.environ.get("FORMATION_UID", "1000"))
+    info = runs.stat()
+    if uid in (0, info.st_uid) or info.st_mode & 0o002:
+        return None
+    return (
+        f"{runs} belongs to uid {info.st_uid}, the containers run as uid {uid}: set "
+        "FORMATION_UID and FORMATION_GID to the folder's owner (e.g. $(id -u), $(id -g))"
+    )
 
 
 def _flags(args: argparse.Namespace) -> str:

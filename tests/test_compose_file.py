@@ -146,6 +146,24 @@ def test_what_compose_cannot_do_is_refused_in_one_line(tmp_path: Path) -> None:
         assert code == 2, output
         lines = output.strip().splitlines()
         assert len(lines) == 1 and said in lines[0], output
+    malformed = tmp_path / "malformed.yaml"
+    malformed.write_text(f"base: {CONFIGS / 'case1.yaml'}\nname: x\nevents: 5\n")
+    code, output, _ = compose(tmp_path, malformed)
+    assert code == 2 and output.strip().endswith("events: Input should be a valid tuple"), output
+    valid = tmp_path / "valid.yaml"
+    valid.write_text(f"base: {CONFIGS / 'case1.yaml'}\nname: x\n")
+    own = subprocess.run(
+        [*FORMATION, "compose", str(valid), "--out", str(valid)],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert own.returncode == 2 and "is the scenario itself" in own.stderr, own.stderr
+    assert valid.read_text().startswith("base:")  # not overwritten
+    unwritable = subprocess.run(
+        [*FORMATION, "compose", str(CONFIGS / "case1.yaml"), "--out", "/proc/no/compose.yaml"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert unwritable.returncode == 2
+    assert len(unwritable.stderr.strip().splitlines()) == 1, unwritable.stderr
     code, output, _ = compose(tmp_path, CONFIGS / "case1.yaml", "--gcs-port", "70000")
     assert code == 2 and "--gcs-port 70000" in output, output
     code, output, _ = compose(tmp_path, tmp_path / "missing.yaml")

@@ -47,8 +47,12 @@ def hosts(octets: dict[str, int]) -> Iterator[dict[str, tuple[str, str]]]:
     switch = f"{tag}sw"
     made: list[str] = []
     out: dict[str, tuple[str, str]] = {}
+    probe = subprocess.run(
+        ["ip", "netns", "add", switch], capture_output=True, text=True, timeout=30, check=False
+    )
+    if probe.returncode != 0:  # root, but without the right to make namespaces here
+        pytest.skip(f"cannot make a network namespace: {probe.stderr.strip()}")
     try:
-        ip("netns", "add", switch)
         made.append(switch)
         ip("-n", switch, "link", "add", "br0", "type", "bridge")
         ip("-n", switch, "link", "set", "br0", "up")

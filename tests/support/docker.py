@@ -5,18 +5,20 @@ always taken down.
 The image: ``docker/base-image.sh`` (a Debian bookworm from Debian's packages, cached by
 its tag), ``docker/wheels.sh`` (the project's wheel and its dependencies' built on the
 host at the versions this environment runs, so that the containers compute what the
-host does, bit for bit), and ``docker/Dockerfile`` with
+host does, bit for bit) into a copy of the source tree, and ``docker/Dockerfile`` with
 ``--build-arg BASE_IMAGE``: nothing inside the build reaches the network.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
 import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +28,6 @@ import pytest
 REPO = Path(__file__).resolve().parents[2]
 BASE_TAG = os.environ.get("FORMATION_BASE_IMAGE", "formation-sitl-base:bookworm")
 IMAGE = "formation-sitl:test"
-WHEELS = REPO / "docker" / "wheels"
 
 
 def _run(
@@ -79,26 +80,47 @@ def _base_image() -> str:
         return BASE_TAG
     if os.geteuid() != 0:
         pytest.skip(f"the base image {BASE_TAG} is missing and docker/base-image.sh needs root")
+    if shutil.which("debootstrap") is None and shutil.which("apt-get") is None:
+        pytest.skip(f"the base image {BASE_TAG} is missing, and no debootstrap or apt-get")
     built = _run(["bash", str(REPO / "docker" / "base-image.sh"), BASE_TAG], 900)
     assert built.returncode == 0, built.stdout + built.stderr
     return BASE_TAG
 
 
-def build_wheels() -> list[Path]:
-    """``docker/wheels.sh`` with this Python: the project's wheel and its runtime
-    dependencies', at the versions installed here."""
-    built = _run(["bash", str(REPO / "docker" / "wheels.sh"), sys.executable], 900)
+CONTEXT_FILES = ("pyproject.toml", "README.md", ".dockerignore")
+CONTEXT_DIRS = ("mavlink_dialect", "companion", "sitl_plant", "formation", "configs", "docker")
+
+
+@functools.cache
+def build_context() -> Path:
+    """A copy of the source tree as the image is built from it, with its wheels
+    (``docker/wheels.sh`` into the copy): the tests never write into the tree, and a
+    later build from the tree never picks up the tests' wheels. Removed at exit."""
+    context = Path(tempfile.mkdtemp(prefix="formation-image-"))
+    atexit.register(shutil.rmtree, context, True)
+    for name in CONTEXT_FILES:
+        shutil.copy2(REPO / name, context / name)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.whl", "*.partial")
+    for name in CONTEXT_DIRS:
+        shutil.copytree(REPO / name, context / name, ignore=ignore)
+    script = str(REPO / "docker" / "wheels.sh")
+    built = _run(["bash", script, sys.executable, str(context / "docker" / "wheels")], 900)
     assert built.returncode == 0, built.stdout + built.stderr
-    return sorted(WHEELS.glob("*/*.whl"))
+    return context
 
 
 @functools.cache
 def formation_image() -> str:
     """The project's image, built once per test session (docker caches its layers)."""
+    if sys.version_info[:2] != (3, 11):
+        pytest.skip(
+            f"the image's Python is 3.11, this one {sys.version_info[0]}.{sys.version_info[1]}: "
+            "its compiled wheels would not install there"
+        )
     base = _base_image()
-    build_wheels()
-    args = ["docker", "build", "--quiet", "-f", str(REPO / "docker" / "Dockerfile")]
-    args += ["-t", IMAGE, "--build-arg", f"BASE_IMAGE={base}", str(REPO)]
+    context = build_context()
+    args = ["docker", "build", "--quiet", "-f", str(context / "docker" / "Dockerfile")]
+    args += ["-t", IMAGE, "--build-arg", f"BASE_IMAGE={base}", str(context)]
     built = _run(args, 1200)
     assert built.returncode == 0, built.stdout + built.stderr
     return IMAGE
