@@ -6,8 +6,6 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from formation.compose import ComposeOptions, write_compose
-
 SOURCE_TREE = Path(__file__).resolve().parents[1]
 """The project's source tree, when formation runs from one (``docker/Dockerfile`` in it)."""
 
@@ -60,6 +58,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def cmd_compose(args: argparse.Namespace) -> int:
     from formation.cli import _overrides
+    from formation.compose import ComposeOptions, write_compose
     from formation.config_loading import ConfigError
     from formation.scenario import load_scenario_mapping
 

@@ -294,11 +294,13 @@ def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path
         codec = MavCodec(sysid, COMPANION_COMPONENT_ID)
         time.sleep(3.0)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hostile:
-            for batch in range(500):
+            for _ in range(500):
                 frames = b"".join(codec.encode(_setpoint(sysid)) for _ in range(10))
                 hostile.sendto(frames, ("127.0.0.1", port))
-                if batch % 100 == 99:
-                    time.sleep(0.05)
+                # Paced: a plant paused for 100 ms (these machines do) must not find
+                # more in its socket's receive buffer than fits (~90 such datagrams);
+                # in bursts of 100 the kernel dropped all but 1 or 2 under load.
+                time.sleep(0.004)
         assert live.process.wait(120) == 0
     runner = json.loads((live.run_dir / "counters.json").read_text())["runner"]
     assert runner["link_datagrams_from_other_senders"] == 500
