@@ -319,6 +319,20 @@ def cmd_tlog(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from formation.bench import run_bench
 
+    if args.sweep is not None:
+        from formation.bench_sweep import bench_sweep
+        from formation.extras import require
+
+        require("formation bench --sweep", "distributed", "pyarrow", "tqdm")
+        if args.sweep < 1 or min(args.sweep_workers) < 1:
+            raise ConfigError("--sweep N and --sweep-workers: at least 1")
+        name = args.scenarios[0] if args.scenarios else "case1"
+        from formation.bench import CONFIGS
+
+        path = Path(name) if name.endswith(".yaml") else CONFIGS / f"{name}.yaml"
+        print(bench_sweep(path, args.sweep, args.sweep_workers, Path(args.out), args.duration))
+        return 0
+
     print(
         run_bench(
             scenarios=args.scenarios,
@@ -547,6 +561,16 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="K|auto",
         help="fly the processes' runs with K companions per process, once for each value "
         "given (default: auto, as formation run)",
+    )
+    bench.add_argument(
+        "--sweep",
+        type=int,
+        metavar="N",
+        help="instead: the wall time of an N-run sweep of the first scenario on each "
+        "--sweep-workers count",
+    )
+    bench.add_argument(
+        "--sweep-workers", nargs="+", type=int, default=[1, 2], metavar="N", help="(1 2)"
     )
     bench.add_argument("--out", default="runs/bench", metavar="DIR")
     bench.add_argument(

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from formation.inmemory import InMemoryFormation
-from formation.run_records import read_truth
+from formation.run_records import read_statuses, read_truth
 from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec, Signing
 from mavlink_dialect.generated import formation as mavlink
@@ -25,7 +25,7 @@ from mavlink_dialect.signing_keys import KEY_BYTES
 from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import TLOG_FILE, format_truth_row
 from tests.support.formation_run import live_formation, start_to_end
-from tests.support.processes import FORMATION
+from tests.support.processes import FORMATION, wait_until
 from tests.support.scenarios import scenario_dict, write_scenario
 
 KEY_HEX = bytes(range(KEY_BYTES)).hex()
@@ -292,7 +292,12 @@ def test_an_unsigned_link_takes_setpoints_from_its_companion_only(tmp_path: Path
     with live_formation(tmp_path, duration_s=duration) as live:
         sysid, port = 3, live.link_base_port + 2
         codec = MavCodec(sysid, COMPANION_COMPONENT_ID)
-        time.sleep(3.0)
+        # Once UAV 3's companion flies (1 s of its FORMATION_STATUS in the tlog): before
+        # the plant has heard it, the link has no companion address yet, and in a loaded
+        # suite 3 s after the start were once not enough (4 of 500 counted).
+        tlog = live.run_dir / TLOG_FILE
+        wait_until(lambda: read_statuses(tlog)[sysid].samples >= 100 if sysid in
+                   read_statuses(tlog) else False, 60, "UAV 3's companion flying")  # fmt: skip
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hostile:
             for _ in range(500):
                 frames = b"".join(codec.encode(_setpoint(sysid)) for _ in range(10))
