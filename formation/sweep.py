@@ -38,6 +38,10 @@ class SweepOutcome:
     """Already in the table when the sweep started."""
     ran: int
     failed: int
+    lost: int = 0
+    """Runs whose worker or connection was lost: no row, a resumed sweep runs them."""
+    failed_before: int = 0
+    """Error rows already in the table."""
 
 
 @contextlib.contextmanager
@@ -45,7 +49,11 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Any]:
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
-        with Client(scheduler) as client:
+        try:
+            client = Client(scheduler, timeout=20)
+        except (OSError, ValueError, TimeoutError) as exc:
+            raise ConfigError(f"--scheduler {scheduler}: cannot reach it ({exc})") from None
+        with client:
             yield client
         return
     with (
@@ -88,7 +96,8 @@ def run_sweep(
 ) -> SweepOutcome:
     runs = sweep_runs(scenario_path, settings, seeds, overrides)
     spec = {
-        "scenario": str(scenario_path),
+        "scenario": str(scenario_path.resolve()),
+        "scenario_sha256": _digest(runs[0].data if runs else {}),
         "settings": {s.key: list(s.values) for s in settings},
         "seeds": [seeds.start, seeds.stop],
         "mode": mode,
@@ -106,14 +115,15 @@ def run_sweep(
         file=terminal,
         flush=True,
     )
-    failed = 0
+    failed = lost = 0
+    failed_before = sum(1 for r in table.rows if r.get("status") != "ok")
     if pending:
         from distributed import as_completed
         from tqdm import tqdm
 
         payloads = [
             {"run_id": r.run_id, "cell": list(r.cell), "seed": r.seed, "data": r.data,
-             "mode": mode, "runs_dir": str(out_dir / "runs")}
+             "mode": mode, "runs_dir": str((out_dir / "runs").resolve())}
             for r in pending
         ]  # fmt: skip
         by_future = {}
@@ -129,12 +139,25 @@ def run_sweep(
                 payload = by_future[future]
                 try:
                     row = future.result()
-                except Exception as exc:  # the worker itself died: still a row
-                    row = {"run_id": payload["run_id"], "seed": payload["seed"], "mode": mode,
-                           **{f"set:{k}": v for k, v in payload["cell"]},
-                           "status": "error", "error": f"{type(exc).__name__}: {exc}"}  # fmt: skip
+                except Exception as exc:  # the worker or the connection, not the run
+                    lost += 1
+                    print(f"sweep: run {payload['run_id']} lost ({type(exc).__name__}: {exc}); "
+                          "run the sweep again to fly it", file=terminal)  # fmt: skip
+                    bar.update()
+                    continue
                 failed += row["status"] != "ok"
                 table.append(row)
                 bar.set_postfix(failed=failed)
                 bar.update()
-    return SweepOutcome(out_dir, len(runs), skipped, len(pending), failed)
+    return SweepOutcome(
+        out_dir, len(runs), skipped, len(pending) - lost, failed, lost, failed_before
+    )
+
+
+def _digest(data: dict[str, Any]) -> str:
+    """The scenario's content (seed aside): an edited scenario is another sweep."""
+    import hashlib
+
+    plain = {k: v for k, v in data.items() if k != "seed"}
+    text = json.dumps(plain, sort_keys=True, default=list)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

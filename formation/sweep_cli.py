@@ -95,13 +95,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         scheduler=args.scheduler,
         overrides=overrides,
     )
+    lost = f", {outcome.lost} lost (run it again)" if outcome.lost else ""
     print(
         f"{out}: {outcome.runs} runs, {outcome.skipped} were done already, "
-        f"{outcome.ran} ran, {outcome.failed} failed"
+        f"{outcome.ran} ran, {outcome.failed} failed{lost}"
     )
     if not args.no_report:
         _report(out)
-    return 1 if outcome.failed else 0
+    return 1 if outcome.failed or outcome.failed_before or outcome.lost else 0
 
 
 def cmd_tune(args: argparse.Namespace) -> int:
@@ -112,15 +113,18 @@ def cmd_tune(args: argparse.Namespace) -> int:
     from formation.sweep_grid import parse_seeds
 
     require("formation tune", "distributed", "optuna")
+    from formation.config_loading import ConfigError
     from formation.tune import parse_param, tune
 
     params = [parse_param(text) for text in args.params]
-    seeds, holdout = parse_seeds(args.seeds), parse_seeds(args.holdout)
+    seeds, holdout = parse_seeds(args.seeds), parse_seeds(args.holdout, "--holdout")
     scenario_path = Path(args.scenario)
     name = load_scenario_mapping(scenario_path).get("name", scenario_path.stem)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("runs") / f"tune-{name}-{stamp}"
     workers = args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
+    if workers < 1:
+        raise ConfigError(f"--workers {workers}: at least 1")
     overrides = {"duration_s": args.duration} if args.duration is not None else {}
     result = tune(
         scenario_path, params, args.trials, seeds, holdout, out,

@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from formation.config_loading import ConfigError, validate
-from formation.scenario import Scenario, load_scenario_mapping
+from formation.scenario import OVERRIDE_FLAGS, Scenario, load_scenario_mapping
 
 _PART = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)")
 
@@ -53,7 +53,7 @@ class SweepRun:
         return ", ".join(f"{k}={_text(v)}" for k, v in self.cell) or "(scenario)"
 
 
-def parse_seeds(text: str) -> range:
+def parse_seeds(text: str, flag: str = "--seeds") -> range:
     try:
         if ":" in text:
             low, high = (int(p) for p in text.split(":", 1))
@@ -61,9 +61,9 @@ def parse_seeds(text: str) -> range:
             low = int(text)
             high = low + 1
     except ValueError:
-        raise ConfigError(f"--seeds {text}: expected A:B (seeds A..B-1) or N") from None
+        raise ConfigError(f"{flag} {text}: expected A:B (seeds A..B-1) or N") from None
     if low < 0 or high <= low:
-        raise ConfigError(f"--seeds {text}: expected 0 <= A < B")
+        raise ConfigError(f"{flag} {text}: expected 0 <= A < B")
     return range(low, high)
 
 
@@ -73,13 +73,33 @@ def parse_setting(text: str) -> Setting:
     if not sep or not key or not values.strip():
         raise ConfigError(f"--set {text}: expected KEY=V1,V2,...")
     _path(key, text)  # a well-formed key path
+    if key == "seed":
+        raise ConfigError(f"--set {text}: the seeds are --seeds A:B")
     parsed = []
     for value in _split(values):
         try:
-            parsed.append(yaml.safe_load(value))
+            number = _number(value)
+            parsed.append(number if number is not None else yaml.safe_load(value))
         except yaml.YAMLError:
             raise ConfigError(f"--set {text}: {value!r} is not a YAML value") from None
+    seen = [json.dumps(float(v) if _is_number(v) else v, sort_keys=True) for v in parsed]
+    if len(set(seen)) != len(seen):
+        raise ConfigError(f"--set {text}: a value is given twice")
     return Setting(key, tuple(parsed))
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _number(text: str) -> int | float | None:
+    """``5e-2`` is a number too (YAML 1.1 would read it as text)."""
+    for kind in (int, float):
+        try:
+            return kind(text.strip())
+        except ValueError:
+            continue
+    return None
 
 
 def _split(text: str) -> list[str]:
@@ -115,12 +135,12 @@ def apply(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
         if isinstance(here, int):
             if not isinstance(node, list) or here >= len(node):
                 raise ConfigError(f"--set {key}: index {here} is beyond the list")
-            node = node[here]
-            continue
-        if not isinstance(node, dict):
+        elif not isinstance(node, dict):
             raise ConfigError(f"--set {key}: {here!r} is not in a mapping")
-        if node.get(here) is None:
+        elif node.get(here) is None:
             node[here] = [] if isinstance(nxt, int) else {}
+        if isinstance(node[here], tuple):  # a scenario file's lists are read as tuples
+            node[here] = list(node[here])
         node = node[here]
     last = parts[-1]
     if isinstance(last, int):
@@ -137,7 +157,7 @@ def _text(value: Any) -> str:
 
 
 def run_id(cell: tuple[tuple[str, Any], ...], seed: int) -> str:
-    text = json.dumps([[k, v] for k, v in cell] + [["seed", seed]], sort_keys=True)
+    text = json.dumps([[k, v] for k, v in sorted(cell)] + [["seed", seed]], sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -162,7 +182,8 @@ def sweep_runs(
             data = apply(data, key, value)
         label = ", ".join(f"{k}={_text(v)}" for k, v in cell)
         where = f"{scenario_path} with {label}" if label else str(scenario_path)
-        validate(Scenario, data, where)
+        given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}
+        validate(Scenario, data, where, given)
         for seed in seeds:
             seeded = {**data, "seed": seed}
             runs.append(SweepRun(run_id(cell, seed), cell, seed, seeded))

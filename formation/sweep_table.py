@@ -26,7 +26,8 @@ def _column(values: list[Any]) -> list[Any]:
         return [None if v is None else float(v) for v in values]
     if all(isinstance(v, bool) for v in present) or all(isinstance(v, str) for v in present):
         return values
-    return [None if v is None else json.dumps(v, sort_keys=True) for v in values]
+    # as text: what is text already stays so (a resumed sweep's rows read back)
+    return [v if v is None or isinstance(v, str) else json.dumps(v, sort_keys=True) for v in values]
 
 
 class ResultsTable:

@@ -96,7 +96,11 @@ def _free_ports(count: int) -> int:
 
 
 def fly_processes(data: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    from formation.run import run_formation
+    """``formation run --lockstep`` as a process of its own (a Dask task runs in a
+    worker's thread, where ``formation run`` could not take its signals)."""
+    import json
+    import subprocess
+    import sys
 
     count = len(data["vehicles"])
     base = _free_ports(3 * count)
@@ -110,10 +114,14 @@ def fly_processes(data: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / "sweep-scenario.yaml"
     path.write_text(yaml.safe_dump({**data, "network": network}, sort_keys=False))
-    outcome = run_formation(path, lockstep=True, out=run_dir, terminal=None, plots=False)
-    if not outcome.completed or outcome.metrics is None:
-        raise RuntimeError(outcome.message)
-    return outcome.metrics
+    args = [sys.executable, "-m", "formation.cli", "run", str(path), "--lockstep"]
+    args += ["--no-plots", "--out", str(run_dir)]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=3600, check=False)
+    if done.returncode != 0:
+        said = (done.stdout + done.stderr).strip().splitlines()
+        raise RuntimeError(f"formation run exited {done.returncode}: {said[-1] if said else ''}")
+    metrics: dict[str, Any] = json.loads((run_dir / "metrics.json").read_text())
+    return metrics
 
 
 def run_one(run: dict[str, Any]) -> dict[str, Any]:
@@ -124,7 +132,7 @@ def run_one(run: dict[str, Any]) -> dict[str, Any]:
     row.update({f"set:{key}": value for key, value in run["cell"]})
     try:
         if run["mode"] == "processes":
-            metrics = fly_processes(run["data"], Path(run["runs_dir"]) / run["run_id"])
+            metrics = fly_processes(run["data"], Path(run["runs_dir"]).resolve() / run["run_id"])
         else:
             metrics = fly_in_memory(run["data"])
         row.update(summarise(metrics), status="ok", error="")

@@ -102,6 +102,12 @@ def with_gains(data: dict[str, Any], gains: dict[str, float]) -> dict[str, Any]:
     return out
 
 
+def _complete(study: Any) -> list[Any]:
+    import optuna
+
+    return [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+
+
 def _payloads(data: dict[str, Any], seeds: range, label: str) -> list[dict[str, Any]]:
     return [
         {"run_id": run_id((("tune", label),), s), "cell": [], "seed": s,
@@ -137,11 +143,22 @@ def tune(
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name="formation-tune",
-        storage=f"sqlite:///{out_dir / STUDY_FILE}",
+        storage=f"sqlite:///{(out_dir / STUDY_FILE).resolve()}",
         load_if_exists=True,
         direction="minimize",
-        sampler=optuna.samplers.TPESampler(seed=0),
     )
+    spec = {
+        "scenario": str(scenario_path.resolve()),
+        "params": [[p.key, p.low, p.high] for p in params],
+        "seeds": [seeds.start, seeds.stop],
+        "overrides": overrides or {},
+    }
+    if "spec" in study.user_attrs and study.user_attrs["spec"] != spec:
+        raise ConfigError(f"{out_dir}: holds another tuning study ({STUDY_FILE}); use --out")
+    study.set_user_attr("spec", spec)
+    # Seeded by the trials already there: a resumed study goes on, not over again
+    # (a sampler seeded alike would propose its first trials a second time).
+    study.sampler = optuna.samplers.TPESampler(seed=len(study.trials))
     finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     remaining = max(0, trials - len(finished))
     print(
@@ -172,7 +189,7 @@ def tune(
                 "chatter_penalty_m_per_m_s2": CHATTER_PENALTY_M_PER_M_S2,
                 "failed_score_m": FAILED_SCORE_M,
             },
-            "trials": len(study.trials),
+            "trials": len(_complete(study)),
             "best_training_value": study.best_value,
             "best_params": best,
             "scenario_params": {p.key: _current(base, p.key) for p in params},
@@ -189,6 +206,6 @@ def tune(
         now = _current(base, key)
         many = isinstance(now, list | tuple)
         tuned_file = apply(tuned_file, key, [value] * len(now) if many else value)
-    header = f"# formation tune of {scenario_path}: best of {len(study.trials)} trials\n"
+    header = f"# formation tune of {scenario_path}: best of {len(_complete(study))} trials\n"
     (out_dir / TUNED_FILE).write_text(header + yaml.safe_dump(tuned_file, sort_keys=False))
     return result

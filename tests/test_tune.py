@@ -47,6 +47,10 @@ def test_tune_runs_resumes_and_writes_a_loadable_scenario(tmp_path: Path) -> Non
     assert "2 trials done" in again.stderr and "1 to go" in again.stderr
     result = json.loads((out / "tune.json").read_text())
     assert result["trials"] == 3
+    lines = (first.stderr + again.stderr).splitlines()
+    trials = [line for line in lines if line.strip().startswith("trial ")]
+    proposed = [line.split(":", 1)[1].split("->")[0].strip() for line in trials]
+    assert len(proposed) == 3 and len(set(proposed)) == 3, proposed  # resumed, not repeated
     best = result["best_params"]["controller.outer.a"]
     assert 0.8 <= best <= 2.5
     assert result["scenario_params"] == {"controller.outer.a": [1.5, 1.5, 1.5]}
@@ -58,6 +62,12 @@ def test_tune_runs_resumes_and_writes_a_loadable_scenario(tmp_path: Path) -> Non
     assert tuned.model_dump(exclude={"controller", "name"}) == source.model_dump(
         exclude={"controller", "name"}
     )
+    other = subprocess.run(
+        [*FORMATION, "tune", str(CONFIGS / "case1.yaml"), "--param", "controller.outer.a=1:2",
+         "--trials", "4", "--seeds", "0:2", "--holdout", "2:3", "--out", str(out)],
+        capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert other.returncode == 2 and "holds another tuning study" in other.stderr, other.stderr
     overlap = tune(tmp_path / "other", 1, holdout="1:3")
     assert overlap.returncode == 2
     assert (
