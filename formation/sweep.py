@@ -78,8 +78,11 @@ def _check_spec(out_dir: Path, spec: dict[str, Any]) -> None:
             raise ConfigError(f"{path}: unreadable; not a sweep folder?") from None
         if old != spec:
             raise ConfigError(f"{out_dir}: holds another sweep ({SPEC_FILE} differs); use --out")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(spec, indent=2) + "\n")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(spec, indent=2) + "\n")
+    except OSError as exc:
+        raise ConfigError(f"{out_dir}: cannot write there: {exc.strerror}") from None
 
 
 def run_sweep(
@@ -104,7 +107,10 @@ def run_sweep(
         "overrides": overrides or {},
     }
     _check_spec(out_dir, spec)
-    table = ResultsTable(out_dir)
+    try:
+        table = ResultsTable(out_dir)
+    except (OSError, ValueError) as exc:  # pyarrow's errors are ValueErrors (ArrowInvalid)
+        raise ConfigError(f"{out_dir}: its results table cannot be read: {exc}") from None
     done = table.done
     pending = [r for r in runs if r.run_id not in done]
     skipped = len(runs) - len(pending)

@@ -139,7 +139,10 @@ def tune(
     for p in params:  # both ends must be valid scenarios: a bad key fails here
         for end in (p.low, p.high):
             validate(Scenario, with_gains(base, {p.key: end}), f"{scenario_path} with {p.key}")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"{out_dir}: cannot write there: {exc.strerror}") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.create_study(
         study_name="formation-tune",

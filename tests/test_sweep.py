@@ -121,10 +121,18 @@ def test_processes_mode_flies_formation_run_and_equals_the_in_memory_rows(
 
 
 def test_bad_scheduler_and_workers_are_one_line(tmp_path: Path) -> None:
-    for extra, said in ((["--scheduler", "nonsense"], "--scheduler nonsense: cannot reach it"),
-                        (["--workers", "0"], "--workers 0: at least 1")):  # fmt: skip
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "results.parquet").write_text("not parquet")
+    cases = [
+        (["--scheduler", "nonsense"], "--scheduler nonsense: cannot reach it", "x"),
+        (["--workers", "0"], "--workers 0: at least 1", "x"),
+        ([], "cannot write there", "/proc/no/sweep"),
+        ([], "its results table cannot be read", str(broken)),
+    ]
+    for extra, said, out in cases:
         args = [*FORMATION, "sweep", str(CASE1), "--seeds", "0:1", *extra, "--out",
-                str(tmp_path / "x")]  # fmt: skip
+                str(tmp_path / out)]  # fmt: skip
         done = subprocess.run(args, capture_output=True, text=True, timeout=120, check=False)
         assert done.returncode == 2, done.stdout + done.stderr
         assert said in done.stderr.strip().splitlines()[-1], done.stderr
