@@ -64,12 +64,13 @@ def prepare(
     suffix: str | None = None,
     gcs: Address | None = None,
 ) -> tuple[Scenario, Path, Path]:
-    """Validate (the ground-station link included), pick the run directory, and write
-    the scenario that will run into it."""
+    """Validate (the signing keys and the ground-station link included), pick the run
+    directory, and write the scenario that will run into it."""
     data = load_scenario_mapping(scenario_path)
     data.update(overrides)
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides}
     scenario = validate(Scenario, data, str(scenario_path), given)
+    scenario.check_signing_keys()  # before any process or directory: one line, exit 2
     plant_config(scenario, gcs)  # refuses a ground-station port that is a vehicle's
     run_dir = out or default_run_dir(f"{scenario.name}-{suffix}" if suffix else scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -325,7 +326,7 @@ def report(run_dir: Path, terminal: TextIO = sys.stdout, plots: bool = True) -> 
     """Metrics and plots of a run directory written by ``formation plant`` or ``run``."""
     from formation.scenario import load_scenario
 
-    scenario = load_scenario(run_dir / "scenario.yaml")
+    scenario = load_scenario(run_dir / "scenario.yaml", keys=False)
     counters = _json(run_dir / "counters.json") or {}
     lockstep = counters.get("runner", {}).get("mode", "lockstep") == "lockstep"
     try:

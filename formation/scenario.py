@@ -436,13 +436,18 @@ OVERRIDE_FLAGS = {"seed": "--seed", "duration_s": "--duration"}
 """Top-level keys the command line may override, and the flags that do."""
 
 
-def load_scenario(path: Path, overrides: dict[str, Any] | None = None) -> Scenario:
-    """Read and validate a scenario file; ``overrides`` replace top-level keys first."""
+def load_scenario(
+    path: Path, overrides: dict[str, Any] | None = None, *, keys: bool = True
+) -> Scenario:
+    """Read and validate a scenario file; ``overrides`` replace top-level keys first.
+    ``keys`` False leaves the signing keys unread (a report of a run needs none: its key
+    may have moved since)."""
     data = load_scenario_mapping(path)
     data.update(overrides or {})
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}
     scenario = validate(Scenario, data, str(path), given)
-    scenario.check_signing_keys()
+    if keys:
+        scenario.check_signing_keys()
     return scenario
 
 

@@ -4,6 +4,7 @@ processes -- and what a hostile sender's frames come to."""
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import time
@@ -90,6 +91,12 @@ def test_case1_signed_over_processes_is_the_unsigned_run_and_its_tlog_is_signed(
         if path.is_file():
             assert KEY_HEX.encode() not in path.read_bytes(), path.name
             assert bytes.fromhex(KEY_HEX) not in path.read_bytes(), path.name
+    # A report needs no key: the run's is gone.
+    (tmp_path / "fleet.key").unlink()
+    done = subprocess.run(
+        [*FORMATION, "report", str(out), "--no-plots"], capture_output=True, text=True, check=False
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
 
 
 def test_hostile_frames_are_refused_by_cause_and_change_nothing(tmp_path: Path) -> None:
@@ -143,22 +150,38 @@ def test_hostile_frames_are_refused_by_cause_and_change_nothing(tmp_path: Path) 
     assert counters["link_error_replay"] >= hostile
 
 
+def _refused(args: list[str], expected: str, env: dict[str, str] | None = None) -> None:
+    done = subprocess.run(
+        [*FORMATION, *args], capture_output=True, text=True, check=False, env=env, timeout=120
+    )
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
+    assert "vehicles[0].signing" in done.stderr
+
+
 def test_a_bad_key_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    """``formation check`` and ``formation run`` alike: one line, exit 2, and a run
+    starts no process and makes no run directory."""
     key = tmp_path / "fleet.key"
-    data = signed_case1(tmp_path)
-    path = write_scenario(tmp_path, data)
+    path = write_scenario(tmp_path, signed_case1(tmp_path))
+    out = tmp_path / "run"
+    run = ["run", str(path), "--lockstep", "--duration", "1", "--no-plots", "--out", str(out)]
     for change, expected in (
         (lambda: key.chmod(0o644), "group or others may access it"),
         (lambda: (key.chmod(0o600), key.write_text("nonsense\n")), "not a signing key"),
         (key.unlink, "no such file"),
     ):
         change()
-        done = subprocess.run(
-            [*FORMATION, "check", str(path)], capture_output=True, text=True, check=False
-        )
-        assert done.returncode == 2, done.stdout + done.stderr
-        assert done.stderr.count("\n") == 1 and expected in done.stderr, done.stderr
-        assert "vehicles[0].signing" in done.stderr
+        _refused(["check", str(path)], expected)
+        _refused(run, expected)
+        assert not out.exists()
+    variable = "FORMATION_TEST_KEY_UNSET"
+    defaults = {**scenario_dict("case1")["vehicle_defaults"], "signing": {"key_env": variable}}
+    path = write_scenario(tmp_path, scenario_dict("case1", vehicle_defaults=defaults), "env.yaml")
+    env = {k: v for k, v in os.environ.items() if k != variable}
+    _refused(["check", str(path)], f"{variable}: not set", env)
+    _refused([*run[:1], str(path), *run[2:]], f"{variable}: not set", env)
+    assert not out.exists()
 
 
 @pytest.mark.processes
