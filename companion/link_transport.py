@@ -94,6 +94,18 @@ def _resolve(url: LinkUrl) -> tuple[str, int]:
         raise LinkOpenError(f"cannot resolve host {url.host!r}: {exc}") from exc
 
 
+def local_bind_host(url: LinkUrl, resolved_host: str) -> str | None:
+    """The address a link's socket binds, where other senders may reach it: ``udpout``
+    binds loopback for an autopilot on loopback and every interface otherwise (its
+    datagrams must reach the autopilot), ``udp`` its URL's (resolved) host; ``tcp`` only
+    connects and binds nothing that takes a stranger's bytes (None)."""
+    if url.scheme == "udpout":
+        return "127.0.0.1" if resolved_host.startswith("127.") else "0.0.0.0"
+    if url.scheme == "udp":
+        return resolved_host
+    return None
+
+
 def _sendto(sock: socket.socket, data: bytes, to: tuple[str, int]) -> bool:
     try:
         sock.sendto(data, to)
@@ -117,6 +129,8 @@ class LinkTransport:
     and out, and timers of its own (TCP's reconnection)."""
 
     url: LinkUrl
+    bound_host: str | None = None
+    """What its socket binds that others may send to (``local_bind_host``)."""
 
     def __init__(self) -> None:
         self.counters: Counter[str] = Counter()
@@ -154,10 +168,12 @@ class UdpOutLink(LinkTransport):
         super().__init__()
         self.url = url
         self.to = _resolve(url)
+        self.bound_host = local_bind_host(url, self.to[0])
+        assert self.bound_host is not None
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         # Loopback for an autopilot on this machine: nothing else may reach the socket.
-        self.sock.bind(("127.0.0.1" if self.to[0].startswith("127.") else "0.0.0.0", 0))
+        self.sock.bind((self.bound_host, 0))
         self._registration = (self.sock.fileno(), select.POLLIN)
 
     def poll_registration(self) -> tuple[int, int] | None:
@@ -183,6 +199,7 @@ class UdpListenLink(LinkTransport):
         super().__init__()
         self.url = url
         address = _resolve(url)
+        self.bound_host = local_bind_host(url, address[0])
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
         try:

@@ -198,6 +198,21 @@ def _enable_timestamps(sock: socket.socket) -> bool:
         return False
 
 
+def exposure_warnings(config: CompanionConfig, link_host: str | None) -> list[str]:
+    """One line for each of a companion's sockets bound beyond loopback unsigned: the
+    camera socket, and the link's (``link_host``: what it binds, ``local_bind_host``;
+    a stranger there feeds the companion telemetry it flies by)."""
+    who = f"UAV {config.sysid}'s companion"
+    host = config.network.camera_listen.host
+    warnings = [exposure_warning(who, "camera socket", host, config.signing, "camera")]
+    if link_host is not None:
+        harm = "feed it telemetry"
+        warnings.append(
+            exposure_warning(who, "link socket", link_host, config.signing, "companion", harm)
+        )
+    return [w for w in warnings if w is not None]
+
+
 class CompanionRunner:
     """One companion's sockets, core and figures; ``run_companions`` flies one or several."""
 
@@ -240,17 +255,9 @@ class CompanionRunner:
         waits for every companion)."""
 
     def open(self) -> None:
-        """Bind the camera socket and open the link (CompanionStartError if either fails)."""
+        """Bind the camera socket and open the link (CompanionStartError if either fails),
+        and warn of each one bound beyond loopback unsigned."""
         net = self.config.network
-        warning = exposure_warning(
-            f"UAV {self.config.sysid}'s companion",
-            "camera socket",
-            net.camera_listen.host,
-            self.config.signing,
-            "camera",
-        )
-        if warning:
-            print(f"formation companion: {warning}", file=sys.stderr, flush=True)
         camera = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         camera.setblocking(False)
         try:
@@ -266,6 +273,8 @@ class CompanionRunner:
             self.link = open_link(self.url, time.monotonic())
         except LinkOpenError as exc:
             raise CompanionStartError(f"UAV {self.config.sysid}: {exc}") from exc
+        for warning in exposure_warnings(self.config, self.link.bound_host):
+            print(f"formation companion: {warning}", file=sys.stderr, flush=True)
 
     def close(self, write_stats: bool = True) -> None:
         """Write the stats (unless told not to: a companion killed in a worker writes none,

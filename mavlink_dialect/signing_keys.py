@@ -91,14 +91,22 @@ def is_loopback(host: str) -> bool:
 
 
 def exposure_warning(
-    who: str, what: str, host: str, signing: SigningConfig | None, link: SigningLink
+    who: str,
+    what: str,
+    host: str,
+    signing: SigningConfig | None,
+    link: SigningLink,
+    harm: str | None = None,
 ) -> str | None:
-    """The one-line warning for an endpoint bound beyond loopback without signing."""
+    """The one-line warning for an endpoint bound beyond loopback without signing;
+    ``harm``: what a stranger can do through it (by default: command the vehicle through
+    a companion link, feed an endpoint through another)."""
     if is_loopback(host) or (signing is not None and link in signing.links):
         return None
+    harm = harm or ("command the vehicle" if link == "companion" else "feed it")
     return (
         f"warning: {who}'s {what} binds {host} unsigned: anyone who reaches it can "
-        f"{'command the vehicle' if link == 'companion' else 'feed it'} (see signing)"
+        f"{harm} (see signing)"
     )
 
 

@@ -25,10 +25,16 @@ from companion.link_transport import (
     LinkUrlError,
     TcpLink,
     UdpListenLink,
+    UdpOutLink,
     link_url,
+    local_bind_host,
     parse_link_url,
 )
+from companion.runner import CompanionRunner
+from formation.config_loading import validate
+from formation.scenario import Scenario, companion_config
 from mavlink_dialect.codec import MavCodec
+from mavlink_dialect.config_base import Address
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import CAMERA_COMPONENT_ID, COMPANION_COMPONENT_ID
 from mavlink_dialect.stream import FrameSplitter
@@ -200,6 +206,74 @@ def test_udp_listen_mode_answers_whoever_sent_last() -> None:
         link.close()
         for peer in peers:
             peer.close()
+
+
+# -- what the companion's link binds, and the warning ------------------------------------
+
+
+def test_the_link_binds_loopback_for_a_local_autopilot_and_every_interface_else() -> None:
+    assert local_bind_host(LinkUrl("udpout", "10.0.0.5", 14540), "10.0.0.5") == "0.0.0.0"
+    assert local_bind_host(LinkUrl("udpout", "localhost", 14540), "127.0.0.1") == "127.0.0.1"
+    assert local_bind_host(LinkUrl("udp", "0.0.0.0", 14540), "0.0.0.0") == "0.0.0.0"
+    assert local_bind_host(LinkUrl("tcp", "10.0.0.5", 5760), "10.0.0.5") is None
+    link = UdpOutLink(LinkUrl("udpout", "127.0.0.1", free_udp_block(1)))
+    try:
+        assert link.bound_host == link.sock.getsockname()[0] == "127.0.0.1"
+    finally:
+        link.close()
+
+
+class _RemoteLink(UdpOutLink):
+    """A udpout link to a remote autopilot, as ``open_link`` would open it, bound to
+    loopback all the same (a test binds nothing else)."""
+
+    def __init__(self, url: LinkUrl) -> None:
+        super().__init__(LinkUrl("udpout", "127.0.0.1", url.port))
+        self.url = url
+        self.bound_host = local_bind_host(url, url.host)
+
+
+def _companion(signing: dict[str, Any] | None) -> CompanionRunner:
+    data = scenario_dict("case1", network={"host": "10.0.0.5"})
+    if signing is not None:
+        data["vehicle_defaults"] = {**data["vehicle_defaults"], "signing": signing}
+    scenario = validate(Scenario, data, "test")
+    return CompanionRunner(companion_config(scenario, 2, lockstep=True))
+
+
+@pytest.mark.parametrize(
+    ("signing", "warned"),
+    [
+        (None, True),
+        ({"key_env": "FORMATION_TEST_KEY", "links": ("companion",)}, False),
+        ({"key_env": "FORMATION_TEST_KEY", "links": ("camera",)}, True),
+    ],
+)
+def test_a_companion_warns_in_one_line_of_a_link_bound_beyond_loopback_unsigned(
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+    signing: dict[str, Any] | None,
+    warned: bool,
+) -> None:
+    monkeypatch.setenv("FORMATION_TEST_KEY", bytes(range(32)).hex())
+    monkeypatch.setattr("companion.runner.open_link", lambda url, now_s: _RemoteLink(url))
+    runner = _companion(signing)
+    runner.config = runner.config.model_copy(  # its camera socket on a free port
+        update={
+            "network": runner.config.network.model_copy(
+                update={"camera_listen": Address(host="127.0.0.1", port=free_udp_block(1))}
+            )
+        }
+    )
+    runner.open()
+    try:
+        assert runner.link is not None and runner.link.bound_host == "0.0.0.0"
+    finally:
+        runner.close(write_stats=False)
+    lines = capsys.readouterr().err.splitlines()
+    expected = "UAV 2's companion's link socket binds 0.0.0.0 unsigned: anyone who reaches it"
+    assert [line for line in lines if expected in line] == ([lines[0]] if warned else [])
+    assert len(lines) == warned
 
 
 # -- the plant's TCP endpoints, driven by hand ----------------------------------------
