@@ -20,7 +20,11 @@ from formation.scenario import load_scenario
 from mavlink_dialect.codec import MavCodec, Signing
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.modes import MainMode
-from mavlink_dialect.ports import COMPANION_COMPONENT_ID
+from mavlink_dialect.ports import (
+    AUTOPILOT_COMPONENT_ID,
+    CAMERA_COMPONENT_ID,
+    COMPANION_COMPONENT_ID,
+)
 from mavlink_dialect.setpoint import ned_to_velocity_frame
 from mavlink_dialect.signing_keys import KEY_BYTES
 from sitl_plant.core import TRUTH_COLUMNS
@@ -148,6 +152,68 @@ def test_hostile_frames_are_refused_by_cause_and_change_nothing(tmp_path: Path) 
     assert counters["link_error_malformed"] == 1  # the poison's lead frame
     # A captured datagram holds several frames (the setpoint, FORMATION_STATUS, ...).
     assert counters["link_error_replay"] >= hostile
+
+
+def test_a_companion_refuses_forged_unsigned_and_replayed_telemetry_and_camera_packets(
+    tmp_path: Path,
+) -> None:
+    """Into UAV 3's signed companion, every step: its autopilot's position and its
+    camera's bearing to its reference -- each unsigned, signed with another key, and
+    signed with the right key but an old timestamp (a replay) -- all of them far from
+    the truth (999 m north, the reference 5 m dead ahead). Each is refused by its cause,
+    the companion's own state does not take one, and the truth is the undisturbed run's."""
+    path = write_scenario(tmp_path, signed_case1(tmp_path, duration_s=5.0))
+    clean, undisturbed = truth_in_memory(path)
+    formation = InMemoryFormation.from_scenario(load_scenario(path))
+    index, sysid, reference = 2, 3, 1
+    companion = formation.companions[index]
+    key = bytes.fromhex(KEY_HEX)
+    senders = {  # per cause: (autopilot's codec, camera's codec)
+        "unsigned": (MavCodec(sysid, AUTOPILOT_COMPONENT_ID), MavCodec(sysid, CAMERA_COMPONENT_ID)),
+        "bad_signature": tuple(
+            MavCodec(sysid, component, Signing(OTHER_KEY, link_id=link, initial_timestamp=10**12))
+            for component, link in ((AUTOPILOT_COMPONENT_ID, 0), (CAMERA_COMPONENT_ID, 1))
+        ),
+        "replay": tuple(
+            MavCodec(sysid, component, Signing(key, link_id=link, initial_timestamp=5))
+            for component, link in ((AUTOPILOT_COMPONENT_ID, 0), (CAMERA_COMPONENT_ID, 1))
+        ),
+    }
+    first, steps = 100, 500
+    for k in range(steps):
+        if k >= first:
+            now_ms = round(formation.plant.time_s * 1000) + 5  # newer than the last taken
+            position = mavlink.MAVLink_local_position_ned_message(
+                now_ms, 999.0, 0.0, 0.0, 9.0, 9.0, 9.0
+            )
+            bearing = mavlink.MAVLink_camera_relative_bearing_message(
+                time_usec=now_ms * 1000,
+                frame_id=k,
+                observer_sysid=sysid,
+                detected_sysid=reference,
+                range_m=5.0,
+                azimuth_rad=0.0,
+                elevation_rad=0.0,
+                range_std_m=0.05,
+                angle_std_rad=0.005,
+                flags=mavlink.FORMATION_CAMERA_FLAGS_DETECTED,
+            )
+            own = companion.own.latest
+            for autopilot, camera in senders.values():
+                companion.receive_link(autopilot.encode(position), 0.0)
+                companion.receive_camera(camera.encode(bearing), 0.0)
+            assert companion.own.latest is own
+            assert not companion.take_outgoing()  # no setpoint answered a forged position
+        formation.step()
+    rows = "".join(map(format_truth_row, formation.plant.truth_rows))
+    assert (",".join(TRUTH_COLUMNS) + "\n" + rows).encode() == clean
+    counters = companion.counters_dict()
+    hostile = steps - first
+    expected = {"unsigned": hostile, "bad_signature": hostile, "replay": hostile}
+    assert counters["link_errors"] == expected
+    assert counters["camera_errors"] == expected
+    assert counters["estimator"] == undisturbed.companions[index].counters_dict()["estimator"]
+    assert formation.plant.counters.get("link_error_unsigned", 0) == 0
 
 
 def _refused(args: list[str], expected: str, env: dict[str, str] | None = None) -> None:
