@@ -86,6 +86,22 @@ class DifferentiatorConfig(Model):
     """The paper starts at x1 = x2 = 0; ``first_input`` starts x1 at the first input."""
 
 
+class CommandFilterConfig(Model):
+    """The inner loop tracks its references through the Eq. (11) differentiators
+    (``companion/controller.py``, issue 12): the sliding surfaces are against each
+    differentiator's ``x1 + lead lag x2`` instead of the raw reference, and with
+    ``rate_limit`` each rate x2 is clipped to that share of what the inputs can
+    deliver."""
+
+    lead: float = Field(default=1.0, ge=0, le=2)
+    """How much of the filter's ramp lag (``1 / (2R)`` paper form, ``2 / R`` critical) is
+    put back: 0 tracks x1 (a plain low-pass), 1 follows a ramp without lag."""
+    rate_limit: float | None = Field(default=None, gt=0, le=1)
+    """None: rates unbounded; eta: |v_d rate| <= eta a_max_x, |gamma_d rate| <= eta a_max_y / V,
+    |chi_d rate| <= eta a_max_z / V, so that (1 - eta) of each input is left to the
+    feedback."""
+
+
 class ControllerConfig(Model):
     outer: OuterLoopConfig = Field(default_factory=OuterLoopConfig)
     inner: InnerLoopConfig = Field(default_factory=InnerLoopConfig)
@@ -96,6 +112,18 @@ class ControllerConfig(Model):
     reference's acceleration (the path's, or the estimator's), the differentiators
     unused (``companion/controller.py``). Followers need ``estimator.process_model:
     constant_acceleration``."""
+    command_filter: CommandFilterConfig | None = None
+    """None: the paper's references; else the command filter (differentiators only: not
+    with ``feedforward: acceleration``)."""
+
+    @model_validator(mode="after")
+    def _command_filter(self) -> ControllerConfig:
+        if self.command_filter is not None and self.feedforward == "acceleration":
+            raise ValueError(
+                "command_filter filters the differentiators, which "
+                "feedforward: acceleration replaces: choose one"
+            )
+        return self
 
 
 class EstimatorConfig(Model):

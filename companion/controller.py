@@ -113,6 +113,12 @@ class ControllerGains:
     """None: the paper's sign(); else widths phi for (s_v m/s, s_gamma rad, s_chi rad)."""
     feedforward: Feedforward = Feedforward.NONE
     """Differentiators (the paper) or the reference's acceleration, chain-ruled."""
+    command_filter_lead: float | None = None
+    """None: the surfaces are against the raw inner references (the paper); else against
+    each differentiator's ``x1 + lead * lag * x2`` (the command filter, issue 12)."""
+    command_filter_rate_limit: float | None = None
+    """With the command filter: None, or eta in (0, 1]: each differentiator's rate x2 is
+    clipped to ``eta a_max_x`` (speed), ``eta a_max_y / V`` and ``eta a_max_z / V`` (angles)."""
 
     def __post_init__(self) -> None:
         for name in ("a_m_s", "rho_per_m", "k_per_s", "tau", "b", "rho_inner"):
@@ -126,6 +132,13 @@ class ControllerGains:
             not (phi > 0.0 and math.isfinite(phi)) for phi in self.boundary_layer
         ):
             raise ValueError("boundary_layer widths must be positive and finite")
+        lead, eta = self.command_filter_lead, self.command_filter_rate_limit
+        if lead is not None and not (0.0 <= lead <= 2.0):
+            raise ValueError("command_filter_lead must be in [0, 2]")
+        if eta is not None and (lead is None or not (0.0 < eta <= 1.0)):
+            raise ValueError("command_filter_rate_limit must be in (0, 1], with a lead")
+        if lead is not None and self.feedforward is Feedforward.ACCELERATION:
+            raise ValueError("the command filter filters the differentiators: not with feedforward")
 
     def differentiator_params(self) -> DifferentiatorParams:
         """The differentiators' parameters."""
@@ -313,11 +326,13 @@ class FormationController:
 
     __slots__ = (
         "_chi_diff",
+        "_eta",
         "_feedforward",
         "_gains",
         "_gamma_diff",
         "_held_chi_rad",
         "_held_gamma_rad",
+        "_lead_s",
         "_phi",
         "_speed_diff",
     )
@@ -334,6 +349,9 @@ class FormationController:
         )
         self._held_chi_rad: float | None = None
         self._held_gamma_rad: float | None = None
+        lead = gains.command_filter_lead
+        self._lead_s = None if lead is None else lead * params.ramp_lag_s
+        self._eta = gains.command_filter_rate_limit
 
     @property
     def gains(self) -> ControllerGains:
@@ -347,6 +365,33 @@ class FormationController:
         self._chi_diff.reset()
         self._held_chi_rad = None
         self._held_gamma_rad = None
+
+    def _filtered(
+        self, speed_guarded_m_s: float
+    ) -> tuple[float, float, float, float, float, float]:
+        """The command filter's references and rates, after the differentiators' step:
+        each rate x2 clipped to its share of what the input can deliver (``eta a_max`` for
+        the speed, ``eta a_max / V`` for the angles: Eq. 1's ``chidot = a_z / V``,
+        ``gammadot = -a_y / V``), and the reference ``x1 + lead lag x2`` -- x1 is the input
+        low-passed, and ``lag x2`` puts back the lag a ramp has through the filter."""
+        lead_s, eta = self._lead_s, self._eta
+        assert lead_s is not None
+        speed, gamma, chi = self._speed_diff, self._gamma_diff, self._chi_diff
+        if eta is None:
+            v_dot, gamma_dot, chi_dot = speed.x2, gamma.x2, chi.x2
+        else:
+            max_x, max_y, max_z = self._gains.a_max_m_s2
+            v_dot = speed.limit_rate(eta * max_x)
+            gamma_dot = gamma.limit_rate(eta * max_y / speed_guarded_m_s)
+            chi_dot = chi.limit_rate(eta * max_z / speed_guarded_m_s)
+        return (
+            speed.x1 + lead_s * v_dot,
+            wrap_pi(chi.x1 + lead_s * chi_dot),
+            gamma.x1 + lead_s * gamma_dot,
+            v_dot,
+            chi_dot,
+            gamma_dot,
+        )
 
     def step(
         self,
@@ -391,6 +436,10 @@ class FormationController:
             v_d_dot = self._speed_diff.step(v_d, periods)
             chi_d_dot = self._chi_diff.step(chi_d, periods)
             gamma_d_dot = self._gamma_diff.step(gamma_d, periods)
+            if self._lead_s is not None:
+                v_d, chi_d, gamma_d, v_d_dot, chi_d_dot, gamma_d_dot = self._filtered(
+                    max(own_speed_m_s, g.v_min_m_s)
+                )
 
         s_v = own_speed_m_s - v_d
         s_gamma = own_gamma_rad - gamma_d

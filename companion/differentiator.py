@@ -80,6 +80,14 @@ class DifferentiatorParams:
         return math.sqrt(2.0) * r if self.form is DifferentiatorForm.PAPER else r
 
     @property
+    def ramp_lag_s(self) -> float:
+        """How far x1 trails a ramp input in steady state: ``c1 / c0`` of ``x2dot = -c0 (x1 -
+        n) - c1 x2`` (paper form ``1 / (2 R)``, critical ``2 / R``), s. So ``x1 + lag x2``
+        follows a ramp without lag."""
+        r = self.r_per_s
+        return 1.0 / (2.0 * r) if self.form is DifferentiatorForm.PAPER else 2.0 / r
+
+    @property
     def damping_ratio(self) -> float:
         """zeta of the continuous transfer function."""
         return 1.0 / (2.0 * math.sqrt(2.0)) if self.form is DifferentiatorForm.PAPER else 1.0
@@ -179,6 +187,16 @@ class SecondOrderDifferentiator:
                 b21 * a12 + b22 * a22,
             )
         return powers[periods]
+
+    def limit_rate(self, limit: float) -> float:
+        """Clip the rate state x2 to ``[-limit, limit]`` (a rate-limited command filter:
+        the next step starts from the clipped rate); returns it."""
+        x2 = self._x2
+        if x2 > limit:
+            x2 = self._x2 = limit
+        elif x2 < -limit:
+            x2 = self._x2 = -limit
+        return x2
 
     def reset(self) -> None:
         """Back to the initial state, as if no input had been seen."""

@@ -23,6 +23,14 @@ quasi-polynomial wherever it sits),
     x1' = x2,   x2' = -c0 R^2 (x1 + K e) - c1 R x2
 
 (paper form c0 = 2, c1 = 1; critically damped c0 = 1, c1 = 2). A_d has rank one.
+
+With the command filter (``controller.command_filter``, issue 12) the inner loop
+tracks ``x1 + L x2`` (``L = lead * lag``, the lag ``c1 / (c0 R)``) instead of u, so
+
+    e''(t) = x2(t - h) - lambda (e'(t - h) - x1(t - h) - L x2(t - h)).
+
+Its rate limit is left out: it acts only when a reference's rate nears what the
+input can deliver, not about the slot.
 """
 
 from __future__ import annotations
@@ -50,6 +58,9 @@ class LoopGains:
     """R of Eq. (11), 1/s; None: an ideal derivative (no differentiator state)."""
     differentiator_form: str = "paper"
     """``paper`` (c0 = 2, c1 = 1) or ``critical`` (c0 = 1, c1 = 2)."""
+    command_filter_lead: float | None = None
+    """None: the inner loop tracks u; else it tracks ``x1 + lead lag x2`` (the command
+    filter's lead, ``controller.command_filter.lead``)."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +91,11 @@ def delay_system(gains: LoopGains) -> DelaySystem:
         ]
     )
     a_d = np.zeros((4, 4))
-    a_d[1] = (-lam * k, -lam, 0.0, 1.0)
+    if gains.command_filter_lead is None:
+        a_d[1] = (-lam * k, -lam, 0.0, 1.0)
+    else:
+        lead_s = gains.command_filter_lead * c1 / (c0 * r)
+        a_d[1] = (0.0, -lam, lam, 1.0 + lam * lead_s)
     return DelaySystem(a, a_d)
 
 
@@ -125,7 +140,9 @@ def follower_loops(scenario: Scenario) -> list[FollowerLoop]:
             for lam in inner_rates_per_s(scenario)
         }
     )
-    gains = tuple(LoopGains(k, lam, diff.R, diff.form) for k, lam in pairs)
+    command_filter = scenario.controller.command_filter
+    lead = None if command_filter is None else command_filter.lead
+    gains = tuple(LoopGains(k, lam, diff.R, diff.form, lead) for k, lam in pairs)
     loops = []
     for v in scenario.vehicles:
         if v.role != "follower" or v.reference_sysid is None:

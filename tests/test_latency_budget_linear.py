@@ -79,6 +79,8 @@ GAIN_SETS = [
     delay_system(LoopGains(1.5, 4.5, 20.0)),
     delay_system(LoopGains(0.5, 2.0, 20.0, "critical")),
     delay_system(LoopGains(4.0, 7.0, 10.0)),
+    delay_system(LoopGains(1.3, 3.0, 20.0, "critical", 0.9)),
+    delay_system(LoopGains(1.5, 4.5, 15.0, "critical", 0.0)),
 ]
 
 
@@ -111,3 +113,40 @@ def test_link_delays_in_the_scenario_count_in_the_loop_and_the_reference() -> No
     # 0.03 s on the downlink and on the uplink, delivered on the third step each.
     assert loops[0].base_loop_delay_s == pytest.approx(0.005 + 0.03 + 0.03)
     assert loops[0].reference_delay_s == pytest.approx(0.004 + 0.03)
+
+
+def test_the_command_filter_enters_the_loop_as_the_tracked_reference() -> None:
+    """With the command filter the inner loop tracks ``x1 + L x2``: its row of A_d reads
+    ``lambda`` on x1 and ``1 + lambda L`` on x2 instead of ``-lambda K`` on e. Lead 0
+    tracks the low-passed x1, which takes gain off the loop above the filter's bandwidth:
+    a larger margin than tracking u itself; with lead 1, ``x1 + lag x2`` is u to the
+    first order in frequency, and so is the margin."""
+    plain = delay_system(LoopGains(1.5, 4.5, 15.0, "critical"))
+    lag_s = 2.0 / 15.0
+    for lead in (0.0, 0.5, 1.0):
+        system = delay_system(LoopGains(1.5, 4.5, 15.0, "critical", lead))
+        assert system.a_d[1] == pytest.approx([0.0, -4.5, 4.5, 1.0 + 4.5 * lead * lag_s])
+        assert np.array_equal(system.a, plain.a)
+        # stable without delay: every eigenvalue of A + A_d in the left half-plane
+        assert max(np.linalg.eigvals(system.a + system.a_d).real) < 0.0
+        h = exact_margin_s(system)
+        assert simulate_growth(system, 0.9 * h) < 0.1
+        assert simulate_growth(system, 1.1 * h) > 10.0
+    margins = [exact_margin_s(delay_system(LoopGains(1.5, 4.5, 15.0, "critical", x)))
+               for x in (0.0, 0.5, 1.0)]  # fmt: skip
+    assert margins[0] > margins[1] > margins[2]
+    assert margins[0] > 1.1 * exact_margin_s(plain)
+    assert margins[2] == pytest.approx(exact_margin_s(plain), rel=0.03)
+
+
+def test_a_scenario_with_the_command_filter_gives_its_lead_to_every_loop(tmp_path: Path) -> None:
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        f"base: {CONFIGS / 'case3-ca.yaml'}\ncontroller: {{command_filter: {{lead: 0.7}}}}\n"
+    )
+    loops = follower_loops(load_scenario(path))
+    assert loops and all(
+        g.command_filter_lead == 0.7 for loop in loops for g in loop.axis_gains
+    )
+    plain = follower_loops(load_scenario(CONFIGS / "case3.yaml"))
+    assert all(g.command_filter_lead is None for loop in plain for g in loop.axis_gains)

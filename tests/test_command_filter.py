@@ -1,0 +1,189 @@
+"""The command filter (``controller.command_filter``, issue 12): the inner loop tracks
+``x1 + lead lag x2`` of each Eq. (11) differentiator, with the rates optionally clipped
+to a share of what the inputs can deliver."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.config import CommandFilterConfig, ControllerConfig
+from companion.controller import ControllerGains, ControlOutput, FormationController
+from companion.differentiator import (
+    DifferentiatorForm,
+    DifferentiatorParams,
+    SecondOrderDifferentiator,
+)
+from formation.config_loading import ConfigError
+from formation.scenario import load_scenario
+from mavlink_dialect.telemetry import wrap_pi
+from tests.test_controller import A_MAX, DT, SCENARIO
+
+GAINS = dataclasses.replace(
+    SCENARIO,  # the paper's case 1 gains, with the -ca scenarios' differentiator and layer
+    differentiator_r_per_s=15.0,
+    differentiator_form=DifferentiatorForm.CRITICAL,
+    differentiator_initialise_on_first_input=True,
+    boundary_layer=(0.2, 0.2, 0.2),
+)
+
+
+def turning(
+    gains: ControllerGains, rate_rad_s: float, steps: int, speed_m_s: float = 2.0
+) -> list[ControlOutput]:
+    """The UAV sits on its reference (e = 0, so u = v_ref) whose course turns at
+    ``rate_rad_s``: chi_d is the ramp ``rate t``. The UAV's own state is held."""
+    controller = FormationController(gains)
+    out = []
+    for k in range(steps):
+        chi = rate_rad_s * k * DT
+        v_ref = (speed_m_s * math.cos(chi), speed_m_s * math.sin(chi), 0.0)
+        out.append(
+            controller.step((0.0, 0.0, 0.0), speed_m_s, 0.0, 0.0, (0.0,) * 3, v_ref, (0.0,) * 3)
+        )
+    return out
+
+
+@pytest.mark.parametrize("form", list(DifferentiatorForm))
+def test_ramp_lag_is_how_far_x1_trails_a_ramp(form: DifferentiatorForm) -> None:
+    params = DifferentiatorParams(r_per_s=15.0, dt_s=DT, form=form, initialise_on_first_input=True)
+    d = SecondOrderDifferentiator(params)
+    slope = 0.7
+    for k in range(400):
+        d.step(slope * k * DT)
+    # The held input is n(t_k) over the step and x1 is the state at t_k + dt: half a
+    # step of the ramp between them, on top of the continuous filter's lag.
+    lag = slope * 399 * DT - d.x1
+    assert lag == pytest.approx(slope * (params.ramp_lag_s - DT / 2), rel=0.02)
+    assert d.x1 + params.ramp_lag_s * d.x2 == pytest.approx(
+        slope * 399 * DT + slope * DT / 2, abs=1e-3
+    )
+
+
+def test_limit_rate_clips_the_state_the_next_step_starts_from() -> None:
+    params = DifferentiatorParams(r_per_s=15.0, dt_s=DT, form=DifferentiatorForm.CRITICAL)
+    free, clipped = SecondOrderDifferentiator(params), SecondOrderDifferentiator(params)
+    for d in (free, clipped):
+        d.step(0.0)
+        d.step(1.0)  # a step input: a large rate
+    assert free.x2 > 1.5
+    assert clipped.limit_rate(0.5) == 0.5 == clipped.x2
+    assert clipped.limit_rate(10.0) == 0.5  # within the limit: unchanged
+    free.step(1.0)
+    clipped.step(1.0)
+    assert clipped.x2 != free.x2  # it went on from the clipped rate
+    negative = SecondOrderDifferentiator(params)
+    negative.step(0.0)
+    negative.step(-1.0)
+    assert negative.limit_rate(0.5) == -0.5
+
+
+def test_with_lead_one_the_references_follow_a_turn_without_lag() -> None:
+    rate = 0.8
+    raw = turning(GAINS, rate, 300)
+    lead_one = turning(dataclasses.replace(GAINS, command_filter_lead=1.0), rate, 300)
+    lead_zero = turning(dataclasses.replace(GAINS, command_filter_lead=0.0), rate, 300)
+    chi_now = rate * 299 * DT
+    assert raw[-1].chi_d_rad == pytest.approx(chi_now, abs=1e-9)  # the raw reference
+    # Lead 1: the ramp's lag put back (to the half step the zero-order hold delays).
+    assert wrap_pi(lead_one[-1].chi_d_rad - chi_now) == pytest.approx(rate * DT / 2, abs=2e-3)
+    # Lead 0: x1, the input low-passed, trails by the filter's ramp lag 2 / R.
+    lag = dataclasses.replace(GAINS).differentiator_params().ramp_lag_s
+    assert wrap_pi(chi_now - lead_zero[-1].chi_d_rad) == pytest.approx(
+        rate * (lag - DT / 2), rel=0.02
+    )
+    # The surface is against the reference the status reports.
+    for out in (lead_one[-1], lead_zero[-1]):
+        assert out.s_chi_rad == pytest.approx(wrap_pi(0.0 - out.chi_d_rad))
+        # The rate's sampling bias, 1 - (R dt)^2 / 12 (companion/differentiator.py).
+        assert out.chi_d_dot_rad_s == pytest.approx(rate * (1 - (15.0 * DT) ** 2 / 12), rel=1e-3)
+
+
+def test_the_rate_limit_bounds_each_reference_rate_by_what_its_input_can_deliver() -> None:
+    eta, speed = 0.6, 2.0
+    limited = dataclasses.replace(GAINS, command_filter_lead=1.0, command_filter_rate_limit=eta)
+    # A turn faster than the course channel can fly: 3 rad/s against a_max / V = 2.5.
+    free = turning(dataclasses.replace(GAINS, command_filter_lead=1.0), 3.0, 200, speed)
+    clipped = turning(limited, 3.0, 200, speed)
+    bound = eta * A_MAX[2] / speed
+    assert max(abs(o.chi_d_dot_rad_s) for o in free) > 2.9
+    assert max(abs(o.chi_d_dot_rad_s) for o in clipped) == pytest.approx(bound, rel=1e-12)
+    # Speed: a jump in |u| asks v_d's rate for more than eta a_max_x without the limit.
+    for gains, expect_above in ((GAINS, True), (limited, False)):
+        controller = FormationController(gains)
+        v_ref = (1.0, 0.0, 0.0)
+        controller.step((0.0,) * 3, 1.0, 0.0, 0.0, (0.0,) * 3, v_ref, (0.0,) * 3)
+        rates = [
+            controller.step(
+                (0.0,) * 3, 1.0, 0.0, 0.0, (0.0,) * 3, (4.0, 0.0, 0.0), (0.0,) * 3
+            ).v_d_dot_m_s2
+            for _ in range(30)
+        ]
+        assert (max(rates) > eta * A_MAX[0] + 0.1) is expect_above, rates
+        if not expect_above:
+            assert max(rates) == pytest.approx(eta * A_MAX[0], rel=1e-12)
+
+
+def test_the_filtered_references_carry_less_of_the_estimates_noise() -> None:
+    """A reference velocity with white noise (0.05 m/s per axis, 1 m/s across the
+    course: the steep dives of case 3): the course reference's RMS deviation from the
+    noise-free one, raw against filtered."""
+
+    def deviation(gains: ControllerGains) -> float:
+        rng = random.Random(3)
+        noisy, clean = FormationController(gains), FormationController(gains)
+        total = 0.0
+        for k in range(1000):
+            chi = 0.5 * k * DT
+            v_ref = (math.cos(chi), math.sin(chi), 3.0)
+            jitter = tuple(v + rng.gauss(0.0, 0.05) for v in v_ref)
+            args = ((0.0,) * 3, 3.16, 0.0, 0.0, (0.0,) * 3)
+            a = noisy.step(*args, (jitter[0], jitter[1], jitter[2]), (0.0,) * 3)
+            b = clean.step(*args, v_ref, (0.0,) * 3)
+            if k >= 100:
+                total += wrap_pi(a.chi_d_rad - b.chi_d_rad) ** 2
+        return math.sqrt(total / 900)
+
+    raw = deviation(GAINS)
+    filtered = deviation(dataclasses.replace(GAINS, command_filter_lead=1.0))
+    assert raw > 0.03  # the noise is there
+    assert filtered < 0.6 * raw, (raw, filtered)
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"command_filter_lead": 2.5}, "command_filter_lead"),
+        ({"command_filter_lead": -0.1}, "command_filter_lead"),
+        ({"command_filter_rate_limit": 0.5}, "with a lead"),
+        ({"command_filter_lead": 1.0, "command_filter_rate_limit": 0.0}, "rate_limit"),
+        ({"command_filter_lead": 1.0, "command_filter_rate_limit": 1.5}, "rate_limit"),
+    ],
+)
+def test_command_filter_gains_are_validated(changes: dict[str, Any], match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        dataclasses.replace(GAINS, **changes)
+
+
+def test_the_configuration_refuses_a_command_filter_with_the_feedforward(tmp_path: Path) -> None:
+    assert ControllerConfig(command_filter=CommandFilterConfig()).command_filter is not None
+    with pytest.raises(ValueError, match="choose one"):
+        ControllerConfig(feedforward="acceleration", command_filter=CommandFilterConfig())
+    path = tmp_path / "s.yaml"
+    path.write_text(
+        "base: " + str(Path("configs/case3-ca.yaml").resolve()) + "\n"
+        "controller: {feedforward: acceleration, command_filter: {lead: 1.0}}\n"
+    )
+    with pytest.raises(ConfigError, match=r"controller: command_filter .* choose one"):
+        load_scenario(path)
+    path.write_text(
+        "base: " + str(Path("configs/case3-ca.yaml").resolve()) + "\n"
+        "controller: {command_filter: {lead: 1.0, rate_limit: 1.2}}\n"
+    )
+    with pytest.raises(ConfigError, match="rate_limit"):
+        load_scenario(path)
