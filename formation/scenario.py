@@ -15,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
 from companion.config import (
     ArduPilotOutput,
@@ -127,6 +127,21 @@ class VehicleEntry(Model):
     tcp_port: Port | None = None
     """Serve this UAV's link on TCP here too (overrides ``network.tcp_base_port +
     network.tcp_port_step * index``, and serves it whatever ``network.serve_tcp``)."""
+    companion_address: Address | None = None
+    """``HOST:PORT`` (an IPv4 address or a host name, resolved once when the plant
+    starts): the only sender this UAV's UDP link takes setpoints and commands from,
+    from the start and for good; None: the first that speaks validly for its companion
+    (docs/security.md). Not the TCP endpoint's: whoever connects there is heard."""
+
+    @field_validator("companion_address", mode="before")
+    @classmethod
+    def _host_port(cls, value: Any) -> Any:
+        if not isinstance(value, str):
+            return value  # a mapping {host, port} is validated as an Address
+        host, sep, port = value.rpartition(":")
+        if not sep or not host or not port.isdigit():
+            raise ValueError(f"expected HOST:PORT, got {value!r}")
+        return {"host": host, "port": int(port)}
 
 
 class NetworkConfig(Model):
@@ -481,6 +496,7 @@ def plant_config(scenario: Scenario, gcs: Address | None = None) -> PlantConfig:
                 if (tcp := scenario.tcp_port(i)) is None
                 else Address(host=scenario.network.host, port=tcp),
                 signing=scenario.signing(i),
+                companion_address=v.companion_address,
             )
         )
     return PlantConfig(

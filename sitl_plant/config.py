@@ -171,6 +171,10 @@ class VehicleConfig(Model):
     SITL's SERIAL0 on 5760 + 10 * instance); None: UDP only."""
     signing: SigningConfig | None = None
     """MAVLink 2 signing of this vehicle's channels; None: unsigned (issue 14)."""
+    companion_address: Address | None = None
+    """The only address the UDP link takes setpoints and commands from, from the start
+    (resolved once when the plant starts); None: the first that speaks validly for the
+    companion (``sitl_plant/peer_policy.py``)."""
 
 
 def load_signing_keys(config: PlantConfig) -> dict[int, bytes]:

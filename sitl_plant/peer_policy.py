@@ -12,7 +12,10 @@ address, telemetry goes there, and setpoints and commands are taken from there o
 * on an **unsigned** link a datagram from another address is refused (and
   counted) until the companion's address has been silent for the vehicle's
   setpoint timeout (its failsafe time: a companion that restarts on a new port is
-  taken after that), or at once once supervision says the companion died.
+  taken after that), or at once once supervision says the companion died;
+* with a **configured** address (``vehicles[i].companion_address``), signed or
+  not, only datagrams from that address are looked at, from the start, and no
+  other is ever learnt (a companion that restarts must come from it again).
 
 Times are simulation time (the plant's steps; in real time, the wall clock's).
 """
@@ -25,25 +28,31 @@ Address = tuple[str, int]
 class CompanionAddress:
     """The companion's address of one vehicle's UDP link."""
 
-    __slots__ = ("_last_heard_s", "_signed", "_silence_s", "address")
+    __slots__ = ("_last_heard_s", "_signed", "_silence_s", "address", "configured")
 
-    def __init__(self, signed: bool, silence_s: float) -> None:
+    def __init__(self, signed: bool, silence_s: float, configured: Address | None = None) -> None:
         self._signed = signed
         self._silence_s = silence_s
-        self.address: Address | None = None
+        self.configured = configured
+        """The one address taken, if the scenario names it (resolved)."""
+        self.address: Address | None = configured
         self._last_heard_s = 0.0
 
     def admits(self, sender: Address, now_s: float) -> bool:
         """May the plant look at a datagram from ``sender`` now?"""
+        if self.configured is not None:
+            return sender == self.configured
         if self._signed or self.address is None or sender == self.address:
             return True
         return now_s - self._last_heard_s >= self._silence_s
 
     def heard(self, sender: Address, now_s: float) -> None:
-        """A datagram from ``sender`` held messages that speak for the companion."""
+        """A datagram from ``sender`` (one it admits) held messages that speak for the
+        companion."""
         self.address = sender
         self._last_heard_s = now_s
 
     def forget(self) -> None:
-        """The companion died: the next one is taken from wherever it speaks."""
-        self.address = None
+        """The companion died: the next one is taken from wherever it speaks (from the
+        configured address, if there is one)."""
+        self.address = self.configured

@@ -36,7 +36,7 @@ from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 from mavlink_dialect.signing_keys import exposure_warning, is_loopback
 from sitl_plant.clock import LockstepGate, RealTimePacer
-from sitl_plant.config import PlantConfig, load_signing_keys
+from sitl_plant.config import PlantConfig, VehicleConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
 from sitl_plant.destinations import CameraDestinations
 from sitl_plant.peer_policy import CompanionAddress
@@ -80,6 +80,16 @@ def _resolve(address: Address) -> tuple[str, int]:
         return socket.gethostbyname(address.host), address.port
     except OSError as exc:
         raise PlantStartError(f"cannot resolve host {address.host!r}: {exc}") from exc
+
+
+def _configured_companion(vehicle: VehicleConfig) -> tuple[str, int] | None:
+    """The vehicle's configured companion address, resolved once (PlantStartError)."""
+    if vehicle.companion_address is None:
+        return None
+    try:
+        return _resolve(vehicle.companion_address)
+    except PlantStartError as exc:
+        raise PlantStartError(f"UAV {vehicle.sysid}: companion_address: {exc}") from None
 
 
 @dataclass
@@ -166,15 +176,16 @@ class PlantRunner:
         self.rejoin_waits_s: list[float] = []
         """Wall time of each lockstep wait for a restarted companion (its process start)."""
         self._dead_peers: dict[int, tuple[str, int] | None] = {}
+        """Where each dead companion sent from: a restarted one sends from elsewhere."""
         self.companion_addresses = [
             CompanionAddress(
                 signed=v.signing is not None and "companion" in v.signing.links,
                 silence_s=v.setpoint_timeout_s,
+                configured=_configured_companion(v),
             )
             for v in config.vehicles
         ]
         """Whom each vehicle's UDP link takes for its companion (sitl_plant/peer_policy.py)."""
-        """Where each dead companion sent from: a restarted one sends from elsewhere."""
         self.tcp: TcpLinks | None = None
 
     def run(self) -> int:
@@ -403,8 +414,10 @@ class PlantRunner:
                 print(f"event {event.kind} uav={sysid} t={t:.3f}", file=self.progress, flush=True)
 
     def _mute_dead(self, index: int) -> None:
-        """What a dead companion still sends, until its SIGKILL lands, is not the new one's."""
-        self._dead_peers[index] = self.peers[index]
+        """What a dead companion still sends, until its SIGKILL lands, is not the new one's
+        (but a configured address is the new one's too: it binds it once the old is gone)."""
+        if self.companion_addresses[index].configured is None:
+            self._dead_peers[index] = self.peers[index]
         self.companion_addresses[index].forget()
         if self.tcp is not None:
             self.tcp.companion_died(index)

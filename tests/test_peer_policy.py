@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from sitl_plant.peer_policy import CompanionAddress
 
 COMPANION, OTHER = ("127.0.0.1", 40001), ("127.0.0.1", 40999)
@@ -32,3 +34,37 @@ def test_signed_every_sender_is_looked_at_the_signature_decides() -> None:
     assert link.admits(OTHER, 0.6)  # its frames are refused unless validly signed
     link.heard(OTHER, 0.7)  # a validly signed frame from a new port: the companion moved
     assert link.address == OTHER
+
+
+def test_a_configured_address_is_the_only_one_from_the_start_and_for_good() -> None:
+    for signed in (False, True):
+        link = CompanionAddress(signed=signed, silence_s=1.0, configured=COMPANION)
+        assert link.address == COMPANION
+        assert not link.admits(OTHER, 0.0)  # not even the first sender
+        assert link.admits(COMPANION, 0.0)
+        link.heard(COMPANION, 0.5)
+        assert not link.admits(OTHER, 10.0)  # however long the companion is silent
+        link.forget()  # it died: the next one must come from the same address
+        assert not link.admits(OTHER, 10.0) and link.admits(COMPANION, 10.0)
+        assert link.address == COMPANION
+
+
+def test_a_scenario_names_a_companion_address_as_host_port() -> None:
+    from formation.config_loading import ConfigError, validate
+    from formation.scenario import Scenario, plant_config
+    from tests.support.scenarios import scenario_dict
+
+    data = scenario_dict("case1")
+    data["vehicles"][2]["companion_address"] = "uav3-companion:14541"
+    vehicles = plant_config(validate(Scenario, data, "s.yaml")).vehicles
+    assert vehicles[2].companion_address is not None
+    assert (vehicles[2].companion_address.host, vehicles[2].companion_address.port) == (
+        "uav3-companion",
+        14541,
+    )
+    assert vehicles[1].companion_address is None
+    for bad, problem in (("14541", "expected HOST:PORT, got '14541'"), ("h:0", "port")):
+        data["vehicles"][2]["companion_address"] = bad
+        with pytest.raises(ConfigError, match=problem) as error:
+            validate(Scenario, data, "s.yaml")
+        assert "vehicles[2].companion_address" in str(error.value)

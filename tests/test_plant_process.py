@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from scipy.integrate import solve_ivp
 
 from mavlink_dialect.setpoint import accel_setpoint_message, velocity_frame_to_ned
@@ -259,3 +260,93 @@ def test_a_taken_port_is_a_one_line_error(tmp_path: Path) -> None:
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1
     assert f"cannot bind udp 127.0.0.1:{link}" in result.stderr
+
+
+def test_a_configured_companion_address_is_the_only_sender_taken_from_the_start(
+    tmp_path: Path,
+) -> None:
+    """``companion_address``: another sender on loopback -- first to speak, and then
+    answering every step as the companion does, with full acceleration -- is refused and
+    counted; the plant waits for the configured address, streams to it only, and applies
+    its setpoints only."""
+    from mavlink_dialect.codec import MavCodec
+    from mavlink_dialect.ports import COMPANION_COMPONENT_ID
+    from tests.support.ports import free_udp_block
+
+    port = free_udp_block(1)
+    data = one_uav(duration_s=1.0, network={"serve_tcp": "all"})
+    data["vehicles"][0]["companion_address"] = f"127.0.0.1:{port}"
+    path = write_scenario(tmp_path, data)
+    link, _ = ports_of(path)
+    tcp = int(yaml.safe_load(path.read_text())["network"]["tcp_base_port"])
+    codec = MavCodec(1, COMPANION_COMPONENT_ID)
+    heartbeat = codec.encode(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+        )
+    )
+    out = tmp_path / "configured"
+    companion = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    stranger = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sockets = contextlib.ExitStack()
+    for sock in (companion, stranger):
+        sockets.enter_context(contextlib.closing(sock))
+    companion.bind(("127.0.0.1", port))
+    companion.settimeout(5)
+    stranger.bind(("127.0.0.1", 0))
+    stranger.setblocking(False)
+    refused = 0
+    with sockets, started(plant_args(path, out, "--lockstep"), tmp_path, "plant") as plant:
+        # Its UDP link is bound once its TCP endpoint (opened after it) takes connections.
+        wait_until(lambda: _connects(tcp), 20, "the plant's sockets")
+        for _ in range(20):  # the first to speak: not the companion all the same
+            stranger.sendto(heartbeat + codec.encode(_full(0)), ("127.0.0.1", link))
+            refused += 1
+        companion.sendto(heartbeat, ("127.0.0.1", link))
+        done = False
+        while not done:
+            datagram = companion.recv(65535)
+            for msg in codec.decode(datagram).messages:
+                if msg.get_type() == "LOCAL_POSITION_NED":
+                    stamp = int(msg.time_boot_ms)
+                    if stamp == 1000:  # the end's telemetry: the plant waits for no answer
+                        done = True
+                        break
+                    # Before the companion's answer, which the step waits for: read first.
+                    stranger.sendto(codec.encode(_full(stamp)), ("127.0.0.1", link))
+                    refused += 1
+                    companion.sendto(
+                        codec.encode(accel_setpoint_message(stamp, 1, 1, (0.0, 0.0, 0.0))),
+                        ("127.0.0.1", link),
+                    )
+        assert plant.wait(30) == 0, plant.output()
+        with pytest.raises(BlockingIOError):
+            stranger.recv(65535)  # the plant never sent it a byte
+    rows = truth(out)
+    assert len(rows) == 100 and {r["mode"] for r in rows} == {"OFFBOARD"}
+    applied = [[float(r[k]) for k in ("a_x_m_s2", "a_y_m_s2", "a_z_m_s2")] for r in rows]
+    assert applied == [[0.0, 0.0, 0.0]] * 100
+    counters = json.loads((out / "counters.json").read_text())
+    assert counters["runner"]["link_datagrams_from_other_senders"] == refused == 20 + 100
+
+
+def test_a_companion_address_that_does_not_resolve_is_a_one_line_error(tmp_path: Path) -> None:
+    data = one_uav()
+    data["vehicles"][0]["companion_address"] = "no-such-host.invalid:14541"
+    path = write_scenario(tmp_path, data)
+    result = subprocess.run(
+        plant_args(path, tmp_path / "x"), capture_output=True, text=True, timeout=60, check=False
+    )
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1
+    assert "UAV 1: companion_address: cannot resolve host 'no-such-host.invalid'" in result.stderr
+
+
+def _full(stamp_ms: int) -> Any:
+    return accel_setpoint_message(stamp_ms, 1, 1, (5.0, 5.0, 5.0))
+
+
+def _connects(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.settimeout(1)
+        return sock.connect_ex(("127.0.0.1", port)) == 0
