@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from sitl_plant.peer_policy import CompanionAddress
@@ -68,3 +70,22 @@ def test_a_scenario_names_a_companion_address_as_host_port() -> None:
         with pytest.raises(ConfigError, match=problem) as error:
             validate(Scenario, data, "s.yaml")
         assert "vehicles[2].companion_address" in str(error.value)
+
+
+def test_a_dead_companions_configured_address_is_its_restarts_too(tmp_path: Path) -> None:
+    """Supervision says the companion died: what still comes from a learnt address is
+    the dead one's (muted), but a configured address is the only one a restart can use."""
+    from formation.config_loading import validate
+    from formation.scenario import Scenario, plant_config
+    from sitl_plant.runner import PlantRunner
+    from tests.support.scenarios import scenario_dict
+
+    data = scenario_dict("case1")
+    data["vehicles"][2]["companion_address"] = "127.0.0.1:40001"
+    runner = PlantRunner(plant_config(validate(Scenario, data, "s.yaml")), tmp_path, True)
+    for index in (1, 2):
+        runner.peers[index] = runner.companion_addresses[index].address = COMPANION
+        runner._control(["died", str(index + 1)])
+    assert runner._dead_peers == {1: COMPANION}
+    assert runner.companion_addresses[2].admits(COMPANION, 0.0)
+    assert not runner.companion_addresses[2].admits(OTHER, 100.0)
