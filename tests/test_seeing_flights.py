@@ -17,7 +17,7 @@ from formation.run_records import read_statuses, read_truth, truth_from_rows
 from formation.scenario import load_scenario
 from sitl_plant.records import TLOG_FILE
 from tests.support.formation_run import run_all_to_end
-from tests.support.scenarios import scenario_dict, write_scenario
+from tests.support.scenarios import CONFIGS, scenario_dict, write_scenario
 
 pytestmark = pytest.mark.processes
 
@@ -136,17 +136,33 @@ def test_the_wedge_holds_through_every_turn(flights: dict[str, tuple[Path, int, 
     out, metrics = flown(flights["wedge-turn"])
     scenario = load_scenario(out / "scenario.yaml")
     errors = position_errors(scenario, read_truth(out / "truth.csv"))
+    # The path swings its course by 90 degrees three times (and starts a fourth): a turn
+    # is where the leader's course rate is above half its peak, after the start's
+    # manoeuvre (the first 2 s).
+    leader = read_truth(out / "truth.csv").vehicles[1]
+    chi = np.degrees(leader.chi_rad)
+    assert chi.max() > 40 and chi.min() < -40
+    rate = np.abs(np.gradient(np.unwrap(leader.chi_rad), leader.t_s))
+    rate[leader.t_s < 2.0] = 0.0
+    turning = np.concatenate(([0], (rate > 0.5 * rate.max()).astype(int), [0]))
+    edges = np.flatnonzero(np.diff(turning))  # starts and ends, alternately
+    starts, ends = edges[::2], edges[1::2]
+    turns = [(leader.t_s[a], leader.t_s[b - 1]) for a, b in zip(starts, ends, strict=True)]
+    assert len(turns) >= 3, turns
     for v in followers(metrics):
         e = errors[v["sysid"]]
         after = e.t_s >= 10.0
         assert np.mean(e.error_m[after] < 1.0) >= 0.9, v["sysid"]
+        for start, end in turns:  # "through every turn": each one on its own
+            inside = (e.t_s >= start) & (e.t_s <= end)
+            assert inside.any() and np.mean(e.error_m[inside] < 1.0) >= 0.9, (v["sysid"], start)
+        # The README's figures: within 0.05 m RMS over the last 10 s, below 1 m from
+        # 0.95 s on (UAV 3 starts 1.08 m from its slot).
+        assert v["rms_error_last_10s_m"] <= 0.05, v
+        assert np.all(e.error_m[e.t_s >= 0.95] < 1.0), v["sysid"]
     counters = json.loads((out / "counters.json").read_text())
     plant = counters.get("plant", counters)
-    assert plant["camera_occluded"] > 0  # UAV 4 sees the leader behind UAV 2
-    # The path turns by 90 degrees three times: the leader's course spans them.
-    leader = read_truth(out / "truth.csv").vehicles[1]
-    chi = np.degrees(leader.chi_rad)
-    assert chi.max() > 40 and chi.min() < -40
+    assert plant["camera_occluded"] == 13_842  # UAV 4 sees the leader behind UAV 2
     statuses = read_statuses(out / TLOG_FILE)
     for sysid in range(2, 7):  # every follower's reference in use, on the wire
         refs = set(statuses[sysid].reference_sysid.tolist())
@@ -250,3 +266,34 @@ def test_a_reference_seen_again_after_a_blackout_turns_the_offset_by_its_new_cou
     e = errors[2]
     assert e.error_m[-1] < 0.2
     assert np.all(e.error_m[e.t_s >= 15.0] < 0.5)
+
+
+def test_a_switch_starts_from_the_new_references_warm_track(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``case3-forward-auto`` in memory: at each switch the estimator the companion
+    flies with from then on is the new reference's own track, already measured (not a
+    filter started at the switch), and it is the one the companion keeps using."""
+    from companion.core import CompanionCore
+
+    switches: list[tuple[int, int, int, float]] = []
+    select = CompanionCore._select_reference
+
+    def recording(core: CompanionCore, auto: Any, time_s: float) -> None:
+        before = core.reference_in_use
+        select(core, auto, time_s)
+        if core.reference_in_use != before:
+            estimator = core.estimator
+            assert estimator is auto.estimator()  # the track of the reference now in use
+            assert estimator.time_s is not None
+            switches.append(
+                (core.config.sysid, estimator.counters.accepted, auto.current, time_s)
+            )
+
+    monkeypatch.setattr(CompanionCore, "_select_reference", recording)
+    formation = InMemoryFormation.from_scenario(load_scenario(CONFIGS / "case3-forward-auto.yaml"))
+    formation.run()
+    assert switches, "the scenario switches (README: UAVs 4 and 8, twice each)"
+    for sysid, accepted, to, t_s in switches:
+        # A warm track: measured for a while before the switch (10 detections = 0.1 s).
+        assert accepted >= 10, (sysid, to, t_s, accepted)
