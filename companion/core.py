@@ -114,9 +114,7 @@ def controller_gains(config: CompanionConfig) -> ControllerGains:
         boundary_layer=None if phi is None else (phi, phi, phi),
         feedforward=Feedforward(c.feedforward),
         command_filter_lead=None if c.command_filter is None else c.command_filter.lead,
-        command_filter_rate_limit=None
-        if c.command_filter is None
-        else c.command_filter.rate_limit,
+        command_filter_rate_limit=None if c.command_filter is None else c.command_filter.rate_limit,
     )
 
 

@@ -145,8 +145,6 @@ def test_a_scenario_with_the_command_filter_gives_its_lead_to_every_loop(tmp_pat
         f"base: {CONFIGS / 'case3-ca.yaml'}\ncontroller: {{command_filter: {{lead: 0.7}}}}\n"
     )
     loops = follower_loops(load_scenario(path))
-    assert loops and all(
-        g.command_filter_lead == 0.7 for loop in loops for g in loop.axis_gains
-    )
+    assert loops and all(g.command_filter_lead == 0.7 for loop in loops for g in loop.axis_gains)
     plain = follower_loops(load_scenario(CONFIGS / "case3.yaml"))
     assert all(g.command_filter_lead is None for loop in plain for g in loop.axis_gains)

@@ -286,9 +286,7 @@ def test_a_switch_starts_from_the_new_references_warm_track(
             estimator = core.estimator
             assert estimator is auto.estimator()  # the track of the reference now in use
             assert estimator.time_s is not None
-            switches.append(
-                (core.config.sysid, estimator.counters.accepted, auto.current, time_s)
-            )
+            switches.append((core.config.sysid, estimator.counters.accepted, auto.current, time_s))
 
     monkeypatch.setattr(CompanionCore, "_select_reference", recording)
     formation = InMemoryFormation.from_scenario(load_scenario(CONFIGS / "case3-forward-auto.yaml"))
