@@ -39,14 +39,13 @@ def test_case3_ca_holds_every_follower_closely_and_smoothly(
     assert (out / "truth.csv").read_bytes() == in_memory_truth(out)  # deterministic
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not reached: case3-ca saturates 2.0-15.7 % of follower inputs (README, Beyond "
-    "the paper): at t ~ 9.4 s and 22 s the path needs a_z ~ 3.95 of 5 m/s^2",
-)
 def test_case3_ca_saturates_at_most_two_percent_of_follower_inputs(
     case3_ca: tuple[Path, list[dict[str, Any]]],
 ) -> None:
+    """The command filter keeps each reference within what its input can fly and its
+    noise out of the surfaces (README, Beyond the paper): without it
+    (``command_filter: null``, the same gains) 2.3-8.1 % of the followers' inputs
+    saturate, and with the default gate (99.9 %, 10 rejections) UAV 8's 3.5 %."""
     _, followers = case3_ca
     for v in followers:
         assert v["saturated_fraction"] <= 0.02, v
