@@ -44,9 +44,11 @@ What is written, and why:
 
 Refused, with a one-line reason: scripted companion kills and restarts (they need
 ``formation run``'s supervisor: in compose, kill the container instead), per-vehicle
-``camera_host`` (a companion is reached by its service name), and signing keys in files
+``camera_host`` (a companion is reached by its service name), signing keys in files
 (the containers' user cannot read a 0600 key of the host's; give the key through
-``key_env``, passed into the containers from the environment of ``docker compose``).
+``key_env``, passed into the containers from the environment of ``docker compose``),
+and ``companion_address`` (the companions here send from an ephemeral port, which
+that link refuses).
 """
 
 from __future__ import annotations
@@ -267,7 +269,8 @@ def render_compose(
     data = load_scenario_mapping(scenario_path)
     data.update(overrides or {})
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}
-    validate(Scenario, data, str(scenario_path), given)  # as given, before it is changed
+    given_scenario = validate(Scenario, data, str(scenario_path), given)  # before it is changed
+    given_scenario.refuse_companion_addresses("formation compose", str(scenario_path))
     data = container_scenario(data, str(scenario_path), options.camera_process)
     scenario = validate(Scenario, data, str(scenario_path), given)
     scenario_file = out.with_name(f"{out.stem}.scenario.yaml")

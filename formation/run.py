@@ -71,6 +71,7 @@ def prepare(
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides}
     scenario = validate(Scenario, data, str(scenario_path), given)
     scenario.check_signing_keys()  # before any process or directory: one line, exit 2
+    scenario.refuse_companion_addresses("formation run", str(scenario_path))
     plant_config(scenario, gcs)  # refuses a ground-station port that is a vehicle's
     run_dir = out or default_run_dir(f"{scenario.name}-{suffix}" if suffix else scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)

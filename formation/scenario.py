@@ -292,6 +292,19 @@ class Scenario(Model):
                 "sign it for all of them with one key, or for none"
             )
 
+    def refuse_companion_addresses(self, command: str, where: str) -> None:
+        """``formation run`` and ``formation compose`` start companions whose link sends
+        from an ephemeral port: a vehicle that takes only a configured address would
+        refuse every datagram of theirs (``ConfigError``, one line)."""
+        for i, v in enumerate(self.vehicles):
+            if v.companion_address is not None:
+                raise ConfigError(
+                    f"{where}: vehicles[{i}].companion_address: {command} cannot fly it "
+                    "(the companions it starts send from an ephemeral port, which that "
+                    "link refuses); it is for a companion of your own that sends from "
+                    "that fixed address, flown with formation plant"
+                )
+
     def reference_selection(self, index: int) -> ReferenceSelection:
         v = self.vehicles[index]
         return v.reference_selection or self.vehicle_defaults.reference_selection

@@ -129,6 +129,8 @@ def test_what_compose_cannot_do_is_refused_in_one_line(tmp_path: Path) -> None:
     kill = {"t_s": 5.0, "uav": 2, "kind": "companion_kill"}
     with_host = scenario_dict("case1")
     with_host["vehicles"][1]["camera_host"] = "127.0.0.1"
+    pinned = scenario_dict("case1")
+    pinned["vehicles"][2]["companion_address"] = "127.0.0.1:40001"
     key = tmp_path / "key"
     key.write_text("00" * 32)
     key.chmod(0o600)
@@ -140,6 +142,7 @@ def test_what_compose_cannot_do_is_refused_in_one_line(tmp_path: Path) -> None:
         "signing.key_file": scenario_dict(
             "case1", vehicle_defaults={"signing": {"key_file": str(key)}}
         ),
+        "vehicles[2].companion_address: formation compose cannot fly it": pinned,
     }
     for said, data in refused.items():
         code, output, _ = compose(tmp_path, write(tmp_path, data))

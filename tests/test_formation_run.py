@@ -169,6 +169,25 @@ def test_bad_scenarios_are_refused_in_one_line_before_anything_starts(
     assert not (tmp_path / "r").exists()
 
 
+def test_a_companion_address_is_refused_in_one_line_before_anything_starts(
+    tmp_path: Path,
+) -> None:
+    """The companions formation run starts send from an ephemeral port: a link that takes
+    one fixed address would refuse them all, and the run would fly without them."""
+    data = scenario_dict("case1")
+    data["vehicles"][2]["companion_address"] = "127.0.0.1:40001"
+    path = write_scenario(tmp_path, data)
+    result = subprocess.run(
+        [*FORMATION, "run", str(path), "--out", str(tmp_path / "r")],
+        capture_output=True, text=True, timeout=60, check=False,
+    )  # fmt: skip
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert result.stderr.count("\n") == 1, result.stderr
+    assert f"{path}: vehicles[2].companion_address: formation run cannot fly it" in result.stderr
+    assert "formation plant" in result.stderr
+    assert not (tmp_path / "r").exists()
+
+
 def vehicles_with(changes: dict[int, dict[str, Any]]) -> list[dict[str, Any]]:
     vehicles: list[dict[str, Any]] = scenario_dict("case1")["vehicles"]
     for index, change in changes.items():
