@@ -77,7 +77,9 @@ def cmd_plant(args: argparse.Namespace) -> int:
     out_arg = Path(args.out) if args.out else None
     gcs = parse_udpout(args.gcs) if args.gcs else None
     # The run directory gets the scenario as flown (overrides applied): `report` reads it.
-    scenario, out, _ = prepare(Path(args.scenario), _overrides(args), out_arg, "plant", gcs)
+    scenario, out, _ = prepare(
+        Path(args.scenario), _overrides(args), out_arg, "plant", gcs, starts_companions=False
+    )
     config = plant_config(scenario, gcs)
     try:
         runner = PlantRunner(

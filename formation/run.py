@@ -63,15 +63,18 @@ def prepare(
     out: Path | None,
     suffix: str | None = None,
     gcs: Address | None = None,
+    starts_companions: bool = True,
 ) -> tuple[Scenario, Path, Path]:
-    """Validate (the signing keys and the ground-station link included), pick the run
-    directory, and write the scenario that will run into it."""
+    """Validate (the signing keys and the ground-station link included, and with
+    ``starts_companions``, as for ``formation run``, no ``companion_address``), pick the
+    run directory, and write the scenario that will run into it."""
     data = load_scenario_mapping(scenario_path)
     data.update(overrides)
     given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides}
     scenario = validate(Scenario, data, str(scenario_path), given)
     scenario.check_signing_keys()  # before any process or directory: one line, exit 2
-    scenario.refuse_companion_addresses("formation run", str(scenario_path))
+    if starts_companions:
+        scenario.refuse_companion_addresses("formation run", str(scenario_path))
     plant_config(scenario, gcs)  # refuses a ground-station port that is a vehicle's
     run_dir = out or default_run_dir(f"{scenario.name}-{suffix}" if suffix else scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)
