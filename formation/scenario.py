@@ -128,10 +128,11 @@ class VehicleEntry(Model):
     """Serve this UAV's link on TCP here too (overrides ``network.tcp_base_port +
     network.tcp_port_step * index``, and serves it whatever ``network.serve_tcp``)."""
     companion_address: Address | None = None
-    """``HOST:PORT`` (an IPv4 address or a host name, resolved once when the plant
-    starts): the only sender this UAV's UDP link takes setpoints and commands from,
-    from the start and for good; None: the first that speaks validly for its companion
-    (docs/security.md). Not the TCP endpoint's: whoever connects there is heard."""
+    """``HOST:PORT`` (an IPv4 address or a host name, looked up again every second):
+    the only sender this UAV's UDP link takes setpoints and commands from, from the
+    start and for good, and the only host its TCP endpoint takes clients from; None: the
+    first that speaks validly for its companion (docs/security.md). For a companion of
+    your own (``formation plant``): ``formation run`` and ``compose`` refuse it."""
 
     @field_validator("companion_address", mode="before")
     @classmethod

@@ -172,9 +172,10 @@ class VehicleConfig(Model):
     signing: SigningConfig | None = None
     """MAVLink 2 signing of this vehicle's channels; None: unsigned (issue 14)."""
     companion_address: Address | None = None
-    """The only address the UDP link takes setpoints and commands from, from the start
-    (resolved once when the plant starts); None: the first that speaks validly for the
-    companion (``sitl_plant/peer_policy.py``)."""
+    """The only address the UDP link takes setpoints and commands from, from the start,
+    and the only host its TCP endpoint takes clients from (a name is looked up again
+    every second: ``sitl_plant/destinations.py``); None: the first that speaks validly
+    for the companion (``sitl_plant/peer_policy.py``)."""
 
 
 def load_signing_keys(config: PlantConfig) -> dict[int, bytes]:

@@ -409,6 +409,11 @@ class PlantCore:
             self._heard(index)
         return len(speaking)
 
+    def open_link(self, index: int) -> None:
+        """Vehicle ``index``'s telemetry streams on its link from now on, before anyone
+        speaks there (the runner knows where its companion is: a configured address)."""
+        self._opened(index)
+
     def _opened(self, index: int) -> None:
         if self.link_open[index]:
             return

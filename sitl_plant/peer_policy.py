@@ -13,9 +13,13 @@ address, telemetry goes there, and setpoints and commands are taken from there o
   counted) until the companion's address has been silent for the vehicle's
   setpoint timeout (its failsafe time: a companion that restarts on a new port is
   taken after that), or at once once supervision says the companion died;
-* with a **configured** address (``vehicles[i].companion_address``), signed or
-  not, only datagrams from that address are looked at, from the start, and no
-  other is ever learnt (a companion that restarts must come from it again).
+* with a **configured** address (``vehicles[i].companion_address``, ``pinned``),
+  signed or not, only datagrams from that address are looked at, from the start,
+  and no other is ever learnt (a companion that restarts must come from it again);
+  while its host name does not resolve, none is. When the name resolves elsewhere
+  (the runner looks it up again) the configured address moves there. A TCP
+  client is taken only from the configured address's host (its port is
+  ephemeral: any process of that host).
 
 Times are simulation time (the plant's steps; in real time, the wall clock's).
 """
@@ -28,23 +32,42 @@ Address = tuple[str, int]
 class CompanionAddress:
     """The companion's address of one vehicle's UDP link."""
 
-    __slots__ = ("_last_heard_s", "_signed", "_silence_s", "address", "configured")
+    __slots__ = ("_last_heard_s", "_signed", "_silence_s", "address", "configured", "pinned")
 
-    def __init__(self, signed: bool, silence_s: float, configured: Address | None = None) -> None:
+    def __init__(
+        self,
+        signed: bool,
+        silence_s: float,
+        configured: Address | None = None,
+        *,
+        pinned: bool = False,
+    ) -> None:
         self._signed = signed
         self._silence_s = silence_s
+        self.pinned = pinned or configured is not None
+        """The scenario names the companion's address: no other is ever learnt."""
         self.configured = configured
-        """The one address taken, if the scenario names it (resolved)."""
+        """That address, resolved (None while its name does not resolve)."""
         self.address: Address | None = configured
         self._last_heard_s = 0.0
 
     def admits(self, sender: Address, now_s: float) -> bool:
         """May the plant look at a datagram from ``sender`` now?"""
-        if self.configured is not None:
+        if self.pinned:
             return sender == self.configured
         if self._signed or self.address is None or sender == self.address:
             return True
         return now_s - self._last_heard_s >= self._silence_s
+
+    def admits_host(self, host: str) -> bool:
+        """May a TCP client connecting from ``host`` (an IP address) speak on the link?"""
+        return not self.pinned or (self.configured is not None and host == self.configured[0])
+
+    def configure(self, address: Address) -> None:
+        """The configured address resolved (again) to ``address``: the companion's
+        address moves there."""
+        assert self.pinned, "only a configured address is looked up again"
+        self.configured = self.address = address
 
     def heard(self, sender: Address, now_s: float) -> None:
         """A datagram from ``sender`` (one it admits) held messages that speak for the

@@ -36,9 +36,9 @@ from mavlink_dialect.control_pipe import PipeLines
 from mavlink_dialect.process_stats import peak_resident_kb, process_age_s
 from mavlink_dialect.signing_keys import exposure_warning, is_loopback
 from sitl_plant.clock import LockstepGate, RealTimePacer
-from sitl_plant.config import PlantConfig, VehicleConfig, load_signing_keys
+from sitl_plant.config import PlantConfig, load_signing_keys
 from sitl_plant.core import Channel, PlantCore
-from sitl_plant.destinations import CameraDestinations
+from sitl_plant.destinations import ResolvedAddresses
 from sitl_plant.peer_policy import CompanionAddress
 from sitl_plant.records import RunRecords
 from sitl_plant.tcp_link import TcpLinkError, TcpLinks
@@ -80,16 +80,6 @@ def _resolve(address: Address) -> tuple[str, int]:
         return socket.gethostbyname(address.host), address.port
     except OSError as exc:
         raise PlantStartError(f"cannot resolve host {address.host!r}: {exc}") from exc
-
-
-def _configured_companion(vehicle: VehicleConfig) -> tuple[str, int] | None:
-    """The vehicle's configured companion address, resolved once (PlantStartError)."""
-    if vehicle.companion_address is None:
-        return None
-    try:
-        return _resolve(vehicle.companion_address)
-    except PlantStartError as exc:
-        raise PlantStartError(f"UAV {vehicle.sysid}: companion_address: {exc}") from None
 
 
 @dataclass
@@ -137,6 +127,7 @@ class PlantRunner:
         monotonic: Callable[[], float] = time.monotonic,
         stop_check: Callable[[float], bool] | None = None,
         control_fd: int | None = None,
+        resolve: Callable[[str], str] = socket.gethostbyname,
     ) -> None:
         self.config = config
         self.out_dir = out_dir
@@ -159,9 +150,7 @@ class PlantRunner:
             signing_clock_us=lambda: time.time_ns() // 1000,
         )
         self.peers: list[tuple[str, int] | None] = [None] * len(config.vehicles)
-        self.camera_to = CameraDestinations(
-            [v.camera_to for v in config.vehicles], socket.gethostbyname
-        )
+        self.camera_to = ResolvedAddresses([v.camera_to for v in config.vehicles], resolve)
         """Resolved once the companions are heard (in docker compose a companion's name
         resolves only once its container runs), and again while the run goes on."""
         self.gcs_to = _resolve(config.gcs) if config.gcs else None
@@ -181,11 +170,20 @@ class PlantRunner:
             CompanionAddress(
                 signed=v.signing is not None and "companion" in v.signing.links,
                 silence_s=v.setpoint_timeout_s,
-                configured=_configured_companion(v),
+                pinned=v.companion_address is not None,
             )
             for v in config.vehicles
         ]
         """Whom each vehicle's UDP link takes for its companion (sitl_plant/peer_policy.py)."""
+        self._pinned = [i for i, v in enumerate(config.vehicles) if v.companion_address is not None]
+        """The vehicles with a configured companion address, in ``companion_to``'s order."""
+        self.companion_to = ResolvedAddresses(
+            [a for v in config.vehicles if (a := v.companion_address) is not None], resolve
+        )
+        """Their addresses, looked up again every second from the start (a name may not
+        resolve yet, in docker compose before its container runs, or move)."""
+        for k in self.companion_to.start(self.monotonic(), strict=False):
+            self._configure_companion(k)
         self.tcp: TcpLinks | None = None
 
     def run(self) -> int:
@@ -199,6 +197,16 @@ class PlantRunner:
                 )
                 if warning:
                     print(f"formation plant: {warning}", file=sys.stderr, flush=True)
+        for k, resolved in enumerate(self.companion_to.resolved):
+            if resolved is None:
+                vehicle = self.config.vehicles[self._pinned[k]]
+                print(
+                    f"formation plant: UAV {vehicle.sysid}: companion_address: host "
+                    f"{self.companion_to.addresses[k].host!r} does not resolve yet; its link "
+                    "takes nothing until it does (looked up again every second)",
+                    file=sys.stderr,
+                    flush=True,
+                )
         if self.gcs_to is not None:
             host = _gcs_bind(self.gcs_to)[0]
             first = self.config.vehicles[0].signing if self.config.vehicles else None
@@ -218,7 +226,10 @@ class PlantRunner:
             for vehicle in self.config.vehicles:
                 sockets.links.append(_udp_socket(vehicle.link))
             try:
-                self.tcp = TcpLinks(self.config.vehicles)
+                self.tcp = TcpLinks(
+                    self.config.vehicles,
+                    lambda i, host: self.companion_addresses[i].admits_host(host),
+                )
             except TcpLinkError as exc:
                 raise PlantStartError(str(exc)) from exc
             records = RunRecords(self.out_dir)
@@ -261,6 +272,7 @@ class PlantRunner:
         core = self.core
 
         def pump(timeout_s: float) -> None:
+            self._follow_companion_addresses()
             for fd, _ in poller.poll(max(0.0, timeout_s) * 1000.0):
                 entry = fds.get(fd)
                 if fd == self.control_fd:
@@ -416,11 +428,25 @@ class PlantRunner:
     def _mute_dead(self, index: int) -> None:
         """What a dead companion still sends, until its SIGKILL lands, is not the new one's
         (but a configured address is the new one's too: it binds it once the old is gone)."""
-        if self.companion_addresses[index].configured is None:
+        if not self.companion_addresses[index].pinned:
             self._dead_peers[index] = self.peers[index]
         self.companion_addresses[index].forget()
         if self.tcp is not None:
             self.tcp.companion_died(index)
+
+    def _follow_companion_addresses(self) -> None:
+        """Look the configured companion addresses up again when it is time to."""
+        for k in self.companion_to.refresh(self.monotonic()):
+            self._configure_companion(k)
+
+    def _configure_companion(self, k: int) -> None:
+        """The ``k``-th configured companion address resolved (again): its link takes
+        and streams to that address from now on (before the companion speaks)."""
+        index, address = self._pinned[k], self.companion_to[k]
+        assert address is not None
+        self.companion_addresses[index].configure(address)
+        self.peers[index] = address
+        self.core.open_link(index)
 
     # -- sockets ------------------------------------------------------------------
 
@@ -458,7 +484,9 @@ class PlantRunner:
                     if peer is not None:
                         sockets.links[datagram.index].sendto(datagram.data, peer)
                 elif datagram.channel is Channel.CAMERA:
-                    sockets.camera.sendto(datagram.data, self.camera_to[datagram.index])
+                    camera_to = self.camera_to[datagram.index]
+                    if camera_to is not None:  # always: its start is strict
+                        sockets.camera.sendto(datagram.data, camera_to)
                 elif sockets.gcs is not None and self.gcs_to is not None:
                     sockets.gcs.sendto(datagram.data, self.gcs_to)
             except OSError:
@@ -483,6 +511,9 @@ class PlantRunner:
             "camera_destination_changes": self.camera_to.changes,
             "camera_resolve_failures": self.camera_to.failures,
         }
+        if self._pinned:
+            summary["companion_address_changes"] = self.companion_to.changes
+            summary["companion_address_resolve_failures"] = self.companion_to.failures
         if self.tcp is not None and self.tcp.endpoints:
             summary["tcp"] = self.tcp.stats()
         pacer = getattr(self, "pacer", None)

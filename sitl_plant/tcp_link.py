@@ -17,6 +17,10 @@ component that is neither the autopilot nor the camera
 (``NOT_COMPANION_COMPONENTS``). A ground-station tool (its own system id)
 or ``formation camera`` (the camera component) never is.
 
+A vehicle with a configured ``companion_address`` takes clients from that address's
+host only (``admits_host``; a client's port is ephemeral, so not the port): another
+is closed at once and counted (``clients_refused_other_host``).
+
 A client that disconnects, errs or does not read (its send buffer full: a
 frame cannot be half written) is dropped and counted; nothing here ever
 blocks the plant. Bytes that are no frame are counted by the splitter and
@@ -88,16 +92,22 @@ COUNTERS = (
     "bytes_from_dead_companions",
     *(f"stream_{name}" for name in FrameSplitter().counters()),
 )
-"""Reported for every endpoint, zeros included (``accept_errors`` only when there are any)."""
+"""Reported for every endpoint, zeros included (``accept_errors`` and
+``clients_refused_other_host`` only when there are any)."""
 
 ReceiveLink = Callable[[int, bytes], int]
 """``PlantCore.receive_link``: vehicle index and datagram in, valid messages out."""
+AdmitsHost = Callable[[int, str], bool]
+"""Vehicle index and a connecting client's IP address in: may it speak on that link?"""
 
 
 class TcpLinks:
     """The TCP listeners and clients of every vehicle that serves one."""
 
-    def __init__(self, vehicles: Sequence[VehicleConfig]) -> None:
+    def __init__(
+        self, vehicles: Sequence[VehicleConfig], admits_host: AdmitsHost | None = None
+    ) -> None:
+        self._admits_host = admits_host
         self.endpoints: dict[int, _Endpoint] = {}
         """By vehicle index."""
         self._listeners: dict[int, _Endpoint] = {}
@@ -164,12 +174,16 @@ class TcpLinks:
     def _accept(self, endpoint: _Endpoint) -> None:
         while True:
             try:
-                sock, _peer = endpoint.listener.accept()
+                sock, peer = endpoint.listener.accept()
             except BlockingIOError:
                 return
             except OSError:  # out of descriptors, or the client gave up already
                 endpoint.counters["accept_errors"] += 1
                 return
+            if self._admits_host is not None and not self._admits_host(endpoint.index, peer[0]):
+                endpoint.counters["clients_refused_other_host"] += 1
+                sock.close()
+                continue
             sock.setblocking(False)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, SEND_BUFFER_BYTES)

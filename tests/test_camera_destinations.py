@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from mavlink_dialect.config_base import Address
-from sitl_plant.destinations import CameraDestinations
+from sitl_plant.destinations import ResolvedAddresses
 
 
 class Resolver:
@@ -23,7 +23,7 @@ class Resolver:
 
 def test_a_name_that_moves_is_found_again_after_the_refresh_period() -> None:
     dns = Resolver({"companion-2": "172.18.0.3", "127.0.0.1": "127.0.0.1"})
-    to = CameraDestinations(
+    to = ResolvedAddresses(
         [Address(host="127.0.0.1", port=5000), Address(host="companion-2", port=5001)],
         dns,
         refresh_s=1.0,
@@ -44,7 +44,7 @@ def test_a_name_that_moves_is_found_again_after_the_refresh_period() -> None:
 
 def test_a_name_that_no_longer_resolves_keeps_its_last_address() -> None:
     dns = Resolver({"companion-3": "172.18.0.4"})
-    to = CameraDestinations([Address(host="companion-3", port=5002)], dns, refresh_s=0.5)
+    to = ResolvedAddresses([Address(host="companion-3", port=5002)], dns, refresh_s=0.5)
     to.start(0.0)
     del dns.table["companion-3"]  # the container is down
     to.refresh(0.5)
@@ -54,6 +54,25 @@ def test_a_name_that_no_longer_resolves_keeps_its_last_address() -> None:
 
 
 def test_a_name_that_does_not_resolve_at_start_is_an_error() -> None:
-    to = CameraDestinations([Address(host="companion-9", port=5003)], Resolver({}))
+    to = ResolvedAddresses([Address(host="companion-9", port=5003)], Resolver({}))
     with pytest.raises(OSError, match="companion-9"):
         to.start(0.0)
+
+
+def test_a_companion_address_that_does_not_resolve_at_start_is_found_later() -> None:
+    """Not strict (a configured companion address, from the plant's start): a name not
+    known yet is None and counted, and is found by a later look-up."""
+    dns = Resolver({"127.0.0.1": "127.0.0.1"})
+    addresses = [Address(host="127.0.0.1", port=5000), Address(host="companion-4", port=5004)]
+    to = ResolvedAddresses(addresses, dns, refresh_s=1.0)
+    assert to.start(0.0, strict=False) == [0]
+    assert (to[0], to[1], to.failures) == (("127.0.0.1", 5000), None, 1)
+    assert to.refresh(1.0) == []  # still unknown
+    dns.table["companion-4"] = "172.18.0.5"  # its container runs
+    assert to.refresh(1.5) == []  # not yet looked up again
+    assert to.refresh(2.0) == [1]
+    assert to[1] == ("172.18.0.5", 5004)
+    assert (to.changes, to.failures) == (0, 2)  # found is no change
+    dns.table["companion-4"] = "172.18.0.6"
+    assert to.refresh(3.0) == [1]
+    assert to.changes == 1

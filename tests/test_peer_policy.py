@@ -89,3 +89,132 @@ def test_a_dead_companions_configured_address_is_its_restarts_too(tmp_path: Path
     assert runner._dead_peers == {1: COMPANION}
     assert runner.companion_addresses[2].admits(COMPANION, 0.0)
     assert not runner.companion_addresses[2].admits(OTHER, 100.0)
+
+
+def test_a_configured_address_not_resolved_yet_admits_nothing_and_moves_when_looked_up() -> None:
+    link = CompanionAddress(signed=False, silence_s=1.0, pinned=True)
+    assert not link.admits(COMPANION, 0.0) and not link.admits(OTHER, 10.0)
+    assert not link.admits_host("127.0.0.1")
+    link.configure(COMPANION)
+    assert link.admits(COMPANION, 0.0) and not link.admits(OTHER, 10.0)
+    assert link.admits_host("127.0.0.1") and not link.admits_host("127.0.0.2")
+    moved = ("172.18.0.9", COMPANION[1])
+    link.configure(moved)  # its name resolved elsewhere
+    assert link.address == moved
+    assert link.admits(moved, 1.0) and not link.admits(COMPANION, 1.0)
+    assert not link.admits_host("127.0.0.1")
+    learnt = CompanionAddress(signed=False, silence_s=1.0)
+    assert learnt.admits_host("192.0.2.1")  # no configured address: any TCP client
+
+
+class Dns:
+    def __init__(self, table: dict[str, str]) -> None:
+        self.table = table
+
+    def __call__(self, host: str) -> str:
+        if host not in self.table:
+            raise OSError(f"{host}: name unknown")
+        return self.table[host]
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now_s = 100.0
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def test_the_plant_looks_a_configured_companion_name_up_every_second(tmp_path: Path) -> None:
+    """A name that does not resolve at start (its container not up yet) is no error: the
+    link takes nothing until it resolves, then that address, and follows it when it
+    moves; a failed look-up keeps the last address. Telemetry goes there from the start
+    (the companion need not speak first)."""
+    from formation.config_loading import validate
+    from formation.scenario import Scenario, plant_config
+    from sitl_plant.runner import PlantRunner
+    from tests.support.scenarios import scenario_dict
+
+    data = scenario_dict("case1")
+    data["vehicles"][2]["companion_address"] = "companion-3:40001"
+    dns, clock = Dns({}), Clock()
+    config = plant_config(validate(Scenario, data, "s.yaml"))
+    runner = PlantRunner(config, tmp_path, True, monotonic=clock, resolve=dns)
+    policy = runner.companion_addresses[2]
+    assert runner.peers[2] is None and not policy.admits(("172.18.0.4", 40001), 0.0)
+    assert runner._summary()["companion_address_resolve_failures"] == 1
+    dns.table["companion-3"] = "172.18.0.4"
+    clock.now_s += 0.5
+    runner._follow_companion_addresses()
+    assert runner.peers[2] is None  # not looked up again within the second
+    clock.now_s += 0.5
+    runner._follow_companion_addresses()
+    assert runner.peers[2] == ("172.18.0.4", 40001)
+    assert runner.core.link_open[2]  # its telemetry streams there before it speaks
+    assert policy.admits(("172.18.0.4", 40001), 0.0) and policy.admits_host("172.18.0.4")
+    dns.table["companion-3"] = "172.18.0.7"  # its container came back elsewhere
+    clock.now_s += 1.0
+    runner._follow_companion_addresses()
+    assert runner.peers[2] == ("172.18.0.7", 40001)
+    assert not policy.admits(("172.18.0.4", 40001), 0.0)
+    assert policy.admits(("172.18.0.7", 40001), 0.0)
+    del dns.table["companion-3"]  # down: the last address is kept
+    clock.now_s += 1.0
+    runner._follow_companion_addresses()
+    assert runner.peers[2] == ("172.18.0.7", 40001)
+    summary = runner._summary()
+    assert (
+        summary["companion_address_changes"],
+        summary["companion_address_resolve_failures"],
+    ) == (1, 2)
+    assert runner.peers[1] is None  # a learnt address: nothing until it speaks
+
+
+def test_a_tcp_client_from_another_host_than_the_configured_one_is_refused() -> None:
+    """Its port is ephemeral, so the host is checked: from 127.0.0.1, a vehicle whose
+    companion is configured elsewhere closes the connection at once and counts it; one
+    configured at 127.0.0.1 takes it, as does one with no configured address."""
+    import select
+    import socket
+
+    from sitl_plant.config import VehicleConfig
+    from sitl_plant.tcp_link import TcpLinks
+    from tests.support.ports import free_port_block
+
+    base = free_port_block(3)
+    vehicles = [
+        VehicleConfig.model_validate(
+            {
+                "sysid": 1 + i,
+                "initial": {"pos_ned_m": [0, 0, 0]},
+                "link": {"host": "127.0.0.1", "port": 1},
+                "camera_to": {"host": "127.0.0.1", "port": 2},
+                "tcp": {"host": "127.0.0.1", "port": base + i},
+            }
+        )
+        for i in range(3)
+    ]
+    policies = [
+        CompanionAddress(signed=False, silence_s=1.0, configured=("192.0.2.1", 40001)),
+        CompanionAddress(signed=False, silence_s=1.0, configured=COMPANION),
+        CompanionAddress(signed=False, silence_s=1.0),
+    ]
+    links = TcpLinks(vehicles, lambda i, host: policies[i].admits_host(host))
+    poller = select.poll()
+    links.attach(poller)
+    clients = [socket.create_connection(("127.0.0.1", base + i), timeout=5) for i in range(3)]
+    try:
+        for _ in range(5):
+            for fd, _ in poller.poll(50):
+                links.on_ready(fd, lambda _i, _d: 0)
+        stats = links.stats()
+        assert stats["1"]["clients_refused_other_host"] == 1
+        assert (stats["1"]["clients_accepted"], stats["1"]["clients_connected"]) == (0, 0)
+        assert clients[0].recv(1) == b""  # closed by the plant
+        for sysid in ("2", "3"):
+            assert "clients_refused_other_host" not in stats[sysid]
+            assert stats[sysid]["clients_connected"] == 1
+    finally:
+        for client in clients:
+            client.close()
+        links.close()

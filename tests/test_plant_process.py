@@ -330,16 +330,65 @@ def test_a_configured_companion_address_is_the_only_sender_taken_from_the_start(
     assert counters["runner"]["link_datagrams_from_other_senders"] == refused == 20 + 100
 
 
-def test_a_companion_address_that_does_not_resolve_is_a_one_line_error(tmp_path: Path) -> None:
-    data = one_uav()
-    data["vehicles"][0]["companion_address"] = "no-such-host.invalid:14541"
+def test_a_companion_name_that_resolves_late_is_streamed_to_from_then_on(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The plant starts although the configured companion's name does not resolve (one
+    line says so), looks it up again every second, and once it resolves streams the
+    vehicle's telemetry there, though that address never spoke (a fake resolver: no
+    DNS)."""
+    from formation.scenario import load_scenario, plant_config
+    from sitl_plant.runner import PlantRunner
+    from tests.support.ports import free_udp_block
+
+    port = free_udp_block(1)
+    data = one_uav(duration_s=0.5, lockstep={"startup_timeout_s": 1.5})
+    data["vehicles"][0]["companion_address"] = f"companion-1:{port}"
+    config = plant_config(load_scenario(write_scenario(tmp_path, data)))
+    asked: list[str] = []
+
+    def resolve(host: str) -> str:
+        asked.append(host)
+        if host == "companion-1" and asked.count(host) == 1:
+            raise OSError("not yet")  # its container is not up at the plant's start
+        return "127.0.0.1"
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as companion:
+        companion.bind(("127.0.0.1", port))
+        companion.setblocking(False)
+        runner = PlantRunner(config, tmp_path / "late", lockstep=False, resolve=resolve)
+        assert runner.run() == 0
+        received = 0
+        with contextlib.suppress(BlockingIOError):
+            while companion.recv(65535):
+                received += 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    said = "UAV 1: companion_address: host 'companion-1' does not resolve yet"
+    assert any(said in line for line in lines), lines
+    assert received > 0
+    summary = runner._summary()
+    assert summary["companion_address_resolve_failures"] == 1
+    assert asked.count("companion-1") >= 2
+
+
+def test_the_tcp_endpoint_refuses_a_client_from_another_host_than_the_companions(
+    tmp_path: Path,
+) -> None:
+    """``companion_address`` on a vehicle that serves TCP too: a client from 127.0.0.1
+    (the companion is configured at 192.0.2.1) is closed at once and counted."""
+    data = one_uav(network={"serve_tcp": "all"})
+    data["vehicles"][0]["companion_address"] = "192.0.2.1:14541"
     path = write_scenario(tmp_path, data)
-    result = subprocess.run(
-        plant_args(path, tmp_path / "x"), capture_output=True, text=True, timeout=60, check=False
-    )
-    assert result.returncode == 2
-    assert result.stderr.count("\n") == 1
-    assert "UAV 1: companion_address: cannot resolve host 'no-such-host.invalid'" in result.stderr
+    tcp = int(yaml.safe_load(path.read_text())["network"]["tcp_base_port"])
+    out = tmp_path / "refused"
+    with started(plant_args(path, out, "--lockstep"), tmp_path, "plant") as plant:
+        wait_until(lambda: _connects(tcp), 20, "the plant's TCP endpoint")  # refused too
+        with socket.create_connection(("127.0.0.1", tcp), timeout=5) as client:
+            assert client.recv(1) == b""  # closed by the plant
+        plant.signal(signal.SIGTERM)
+        assert plant.wait(30) == 0, plant.output()
+    served = json.loads((out / "counters.json").read_text())["runner"]["tcp"]["1"]
+    assert (served["clients_refused_other_host"], served["clients_accepted"]) == (2, 0)
 
 
 def _full(stamp_ms: int) -> Any:
