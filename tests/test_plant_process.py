@@ -399,3 +399,29 @@ def _connects(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.settimeout(1)
         return sock.connect_ex(("127.0.0.1", port)) == 0
+
+
+def test_a_companion_listening_on_the_configured_address_is_streamed_to_and_joins(
+    tmp_path: Path,
+) -> None:
+    """The plant waits to hear its companions before it starts, so one that waits to be
+    spoken to (``formation companion --link udp:``, bound at the configured address) is
+    not heard then; but once the plant starts without it, it streams there, and the
+    companion (answering the last sender: the plant's link) joins and flies."""
+    from tests.support.ports import free_udp_block
+
+    port = free_udp_block(1)
+    data = one_uav(duration_s=3.0, lockstep={"startup_timeout_s": 0.5})
+    data["vehicles"][0]["companion_address"] = f"127.0.0.1:{port}"
+    path = write_scenario(tmp_path, data)
+    out = tmp_path / "own"
+    companion_args = [*FORMATION, "companion", "--scenario", str(path), "--uav", "1"]
+    companion_args += ["--realtime", "--link", f"udp:127.0.0.1:{port}"]
+    with (
+        started(companion_args, tmp_path, "companion"),
+        started(plant_args(path, out, "--realtime"), tmp_path, "plant") as plant,
+    ):
+        assert plant.wait(60) == 0, plant.output()
+    counters = json.loads((out / "counters.json").read_text())
+    assert counters["vehicles"]["1"]["setpoints_accepted"] > 0, counters
+    assert counters["runner"]["link_datagrams_from_other_senders"] == 0
