@@ -90,8 +90,8 @@ class CommandFilterConfig(Model):
     """The inner loop tracks its references through the Eq. (11) differentiators
     (``companion/controller.py``, issue 12): the sliding surfaces are against each
     differentiator's ``x1 + lead lag x2`` instead of the raw reference, and with
-    ``rate_limit`` each rate x2 is clipped to that share of what the inputs can
-    deliver."""
+    ``rate_limit`` each differentiator (x1's steps and x2) is held to that share of the
+    rate its input can deliver."""
 
     lead: float = Field(default=1.0, ge=0, le=2)
     """How much of the filter's ramp lag (``1 / (2R)`` paper form, ``2 / R`` critical) is
@@ -118,10 +118,20 @@ class ControllerConfig(Model):
 
     @model_validator(mode="after")
     def _command_filter(self) -> ControllerConfig:
-        if self.command_filter is not None and self.feedforward == "acceleration":
+        if self.command_filter is None:
+            return self
+        if self.feedforward == "acceleration":
             raise ValueError(
                 "command_filter filters the differentiators, which "
                 "feedforward: acceleration replaces: choose one"
+            )
+        if self.differentiator.initial == "zero":
+            # With the filter x1 is the reference the surfaces track: started at zero it
+            # would ask for v_d = 0 and chi_d = 0 at the first step (and after every
+            # change of reference), a full-authority turn the wrong way.
+            raise ValueError(
+                "command_filter needs differentiator.initial: first_input "
+                "(its x1 is the reference the inner loop tracks)"
             )
         return self
 

@@ -367,23 +367,26 @@ class FormationController:
         self._held_gamma_rad = None
 
     def _filtered(
-        self, speed_guarded_m_s: float
+        self, v_d: float, chi_d: float, gamma_d: float, periods: int, speed_guarded_m_s: float
     ) -> tuple[float, float, float, float, float, float]:
-        """The command filter's references and rates, after the differentiators' step:
-        each rate x2 clipped to its share of what the input can deliver (``eta a_max`` for
-        the speed, ``eta a_max / V`` for the angles: Eq. 1's ``chidot = a_z / V``,
-        ``gammadot = -a_y / V``), and the reference ``x1 + lead lag x2`` -- x1 is the input
-        low-passed, and ``lag x2`` puts back the lag a ramp has through the filter."""
+        """The command filter: each raw reference through its differentiator, with the
+        rate limit if any (``eta a_max`` for the speed, ``eta a_max / V`` for the angles:
+        Eq. 1's ``chidot = a_z / V``, ``gammadot = -a_y / V``; x1 and x2 both held to
+        it, :meth:`SecondOrderDifferentiator.step_rate_limited`), and the references
+        ``x1 + lead lag x2`` -- x1 is the input low-passed, and ``lag x2`` puts back the
+        lag a ramp has through the filter. Returns the references, then their rates."""
         lead_s, eta = self._lead_s, self._eta
         assert lead_s is not None
         speed, gamma, chi = self._speed_diff, self._gamma_diff, self._chi_diff
         if eta is None:
-            v_dot, gamma_dot, chi_dot = speed.x2, gamma.x2, chi.x2
+            v_dot = speed.step(v_d, periods)
+            gamma_dot = gamma.step(gamma_d, periods)
+            chi_dot = chi.step(chi_d, periods)
         else:
             max_x, max_y, max_z = self._gains.a_max_m_s2
-            v_dot = speed.limit_rate(eta * max_x)
-            gamma_dot = gamma.limit_rate(eta * max_y / speed_guarded_m_s)
-            chi_dot = chi.limit_rate(eta * max_z / speed_guarded_m_s)
+            v_dot = speed.step_rate_limited(v_d, eta * max_x, periods)
+            gamma_dot = gamma.step_rate_limited(gamma_d, eta * max_y / speed_guarded_m_s, periods)
+            chi_dot = chi.step_rate_limited(chi_d, eta * max_z / speed_guarded_m_s, periods)
         return (
             speed.x1 + lead_s * v_dot,
             wrap_pi(chi.x1 + lead_s * chi_dot),
@@ -432,14 +435,14 @@ class FormationController:
                 error, own_vel, ref_vel_ned_m_s, ref_accel_ned_m_s2, g.a_m_s, g.rho_per_m
             )
             v_d_dot, chi_d_dot, gamma_d_dot = reference_rates(u, u_dot)
-        else:
+        elif self._lead_s is None:
             v_d_dot = self._speed_diff.step(v_d, periods)
             chi_d_dot = self._chi_diff.step(chi_d, periods)
             gamma_d_dot = self._gamma_diff.step(gamma_d, periods)
-            if self._lead_s is not None:
-                v_d, chi_d, gamma_d, v_d_dot, chi_d_dot, gamma_d_dot = self._filtered(
-                    max(own_speed_m_s, g.v_min_m_s)
-                )
+        else:
+            v_d, chi_d, gamma_d, v_d_dot, chi_d_dot, gamma_d_dot = self._filtered(
+                v_d, chi_d, gamma_d, periods, max(own_speed_m_s, g.v_min_m_s)
+            )
 
         s_v = own_speed_m_s - v_d
         s_gamma = own_gamma_rad - gamma_d

@@ -145,6 +145,7 @@ class SecondOrderDifferentiator:
         "_a21",
         "_a22",
         "_angle",
+        "_dt_s",
         "_fresh",
         "_init_first",
         "_powers",
@@ -158,6 +159,7 @@ class SecondOrderDifferentiator:
             1: (self._a11, self._a12, self._a21, self._a22)
         }
         self._angle = angle
+        self._dt_s = params.dt_s
         self._init_first = params.initialise_on_first_input
         self._x1 = 0.0
         self._x2 = 0.0
@@ -188,9 +190,22 @@ class SecondOrderDifferentiator:
             )
         return powers[periods]
 
-    def limit_rate(self, limit: float) -> float:
-        """Clip the rate state x2 to ``[-limit, limit]`` (a rate-limited command filter:
-        the next step starts from the clipped rate); returns it."""
+    def step_rate_limited(self, n: float, limit: float, periods: int = 1) -> float:
+        """:meth:`step`, then the result held to a rate of ``limit`` (input unit per second):
+        x1 moves by at most ``limit * periods * dt`` from where it was (wrapped in angle
+        mode) and x2 is clipped to ``[-limit, limit]``, and the next step starts from
+        there -- a rate-limited command filter. Returns x2."""
+        before = self._x1
+        fresh = self._fresh
+        self.step(n, periods)
+        if not fresh:  # a first input sets x1 where it is
+            cap = limit * periods * self._dt_s
+            moved = self._x1 - before
+            if self._angle:
+                moved = wrap_pi(moved)
+            if moved > cap or moved < -cap:
+                x1 = before + (cap if moved > 0.0 else -cap)
+                self._x1 = wrap_pi(x1) if self._angle else x1
         x2 = self._x2
         if x2 > limit:
             x2 = self._x2 = limit

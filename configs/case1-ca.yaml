@@ -13,7 +13,7 @@ controller:
   differentiator: {form: critical, R: 15.0, initial: first_input}
   # The acceleration feed-forward (the estimator's acceleration chain-ruled into the
   # inner references' derivatives) is left off: in case 3 it held the followers
-  # less closely (0.21 m RMS against 0.14 m) for the same chatter.
+  # less closely (README, "Beyond the paper").
   feedforward: none
 
 estimator:

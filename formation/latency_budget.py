@@ -17,7 +17,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -67,15 +67,7 @@ def linear_margins(gains: Sequence[LoopGains]) -> dict[str, Any]:
 
 def scaled_outer(gains: Sequence[LoopGains], factor: float) -> list[LoopGains]:
     """The gain pairs with the outer gain a (so K = a rho) scaled by ``factor``."""
-    return [
-        LoopGains(
-            g.outer_gain_per_s * factor,
-            g.inner_rate_per_s,
-            g.differentiator_r_per_s,
-            g.differentiator_form,
-        )
-        for g in gains
-    ]
+    return [replace(g, outer_gain_per_s=g.outer_gain_per_s * factor) for g in gains]
 
 
 def _extra(loop_s: float, base_s: float) -> float:

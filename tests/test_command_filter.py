@@ -5,6 +5,7 @@ to a share of what the inputs can deliver."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import random
 from pathlib import Path
@@ -12,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from companion.config import CommandFilterConfig, ControllerConfig
+from companion.config import CommandFilterConfig, ControllerConfig, DifferentiatorConfig
 from companion.controller import ControllerGains, ControlOutput, FormationController
 from companion.differentiator import (
     DifferentiatorForm,
@@ -65,22 +66,46 @@ def test_ramp_lag_is_how_far_x1_trails_a_ramp(form: DifferentiatorForm) -> None:
     )
 
 
-def test_limit_rate_clips_the_state_the_next_step_starts_from() -> None:
-    params = DifferentiatorParams(r_per_s=15.0, dt_s=DT, form=DifferentiatorForm.CRITICAL)
-    free, clipped = SecondOrderDifferentiator(params), SecondOrderDifferentiator(params)
-    for d in (free, clipped):
-        d.step(0.0)
-        d.step(1.0)  # a step input: a large rate
-    assert free.x2 > 1.5
-    assert clipped.limit_rate(0.5) == 0.5 == clipped.x2
-    assert clipped.limit_rate(10.0) == 0.5  # within the limit: unchanged
-    free.step(1.0)
-    clipped.step(1.0)
-    assert clipped.x2 != free.x2  # it went on from the clipped rate
-    negative = SecondOrderDifferentiator(params)
-    negative.step(0.0)
-    negative.step(-1.0)
-    assert negative.limit_rate(0.5) == -0.5
+@pytest.mark.parametrize("angle", [False, True])
+def test_a_rate_limited_step_holds_x1_and_x2_to_the_rate(angle: bool) -> None:
+    """A step input of 1 (across +-pi in angle mode): the free filter's x1 jumps ahead
+    and its rate peaks far above the limit; limited, x1 climbs at the limit (one
+    ``limit dt`` a step, ``periods`` of them in one call) and x2 never passes it."""
+    params = DifferentiatorParams(
+        r_per_s=15.0, dt_s=DT, form=DifferentiatorForm.CRITICAL, initialise_on_first_input=True
+    )
+    start, target = (3.0, 3.0 + 1.0 - 2 * math.pi) if angle else (0.0, 1.0)
+    free = SecondOrderDifferentiator(params, angle=angle)
+    limited = SecondOrderDifferentiator(params, angle=angle)
+    free.step(start)
+    limited.step_rate_limited(start, 0.5)  # a first input sets x1 there
+    assert limited.x1 == start
+    xs, rates = [], []
+    for _ in range(50):
+        free.step(target)
+        rates.append(limited.step_rate_limited(target, 0.5))
+        xs.append(limited.x1)
+    moves = [wrap_pi(b - a) for a, b in zip([start, *xs], xs, strict=False)]
+    assert max(moves) == pytest.approx(0.5 * DT, rel=1e-12)  # the limit, a step at a time
+    assert min(moves) > 0.0
+    assert max(rates) == pytest.approx(0.5, rel=1e-12)
+    assert wrap_pi(xs[-1] - start) == pytest.approx(50 * 0.5 * DT, rel=1e-9)
+    # Unlimited, the same input moves x1 much faster.
+    reference = SecondOrderDifferentiator(params, angle=angle)
+    reference.step(start)
+    for _ in range(5):
+        reference.step(target)
+    assert wrap_pi(reference.x1 - start) > 4 * 5 * 0.5 * DT
+    # Missed steps: one call of 20 periods moves x1 at most 20 limit dt.
+    late = SecondOrderDifferentiator(params, angle=angle)
+    late.step_rate_limited(start, 0.5)
+    late.step_rate_limited(target, 0.5, periods=20)
+    assert wrap_pi(late.x1 - start) == pytest.approx(20 * 0.5 * DT, rel=1e-12)
+    # Within the limit it is the plain step.
+    slow, plain = SecondOrderDifferentiator(params), SecondOrderDifferentiator(params)
+    for k in range(100):
+        assert slow.step_rate_limited(0.1 * k * DT, 0.5) == plain.step(0.1 * k * DT)
+        assert slow.x1 == plain.x1
 
 
 def test_with_lead_one_the_references_follow_a_turn_without_lag() -> None:
@@ -107,12 +132,22 @@ def test_with_lead_one_the_references_follow_a_turn_without_lag() -> None:
 def test_the_rate_limit_bounds_each_reference_rate_by_what_its_input_can_deliver() -> None:
     eta, speed = 0.6, 2.0
     limited = dataclasses.replace(GAINS, command_filter_lead=1.0, command_filter_rate_limit=eta)
-    # A turn faster than the course channel can fly: 3 rad/s against a_max / V = 2.5.
-    free = turning(dataclasses.replace(GAINS, command_filter_lead=1.0), 3.0, 200, speed)
-    clipped = turning(limited, 3.0, 200, speed)
+    # A turn faster than the course channel can fly: 3 rad/s against a_max / V = 2.5,
+    # for 0.6 s (the limited reference falls behind by less than pi).
+    free = turning(dataclasses.replace(GAINS, command_filter_lead=1.0), 3.0, 60, speed)
+    clipped = turning(limited, 3.0, 60, speed)
     bound = eta * A_MAX[2] / speed
     assert max(abs(o.chi_d_dot_rad_s) for o in free) > 2.9
     assert max(abs(o.chi_d_dot_rad_s) for o in clipped) == pytest.approx(bound, rel=1e-12)
+    # The reference the surface tracks moves no faster either: x1 at the bound, and
+    # ``lead lag x2`` on top adds at most ``lead lag bound`` (x2 from 0 to the bound).
+    lag = GAINS.differentiator_params().ramp_lag_s
+    travel = sum(wrap_pi(b.chi_d_rad - a.chi_d_rad) for a, b in itertools.pairwise(clipped))
+    assert travel <= bound * 59 * DT + lag * bound + 1e-9, travel
+    late = [wrap_pi(b.chi_d_rad - a.chi_d_rad) / DT for a, b in itertools.pairwise(clipped[30:])]
+    assert max(late) == pytest.approx(bound, rel=1e-9)  # once x2 sits at the bound
+    free_travel = sum(wrap_pi(b.chi_d_rad - a.chi_d_rad) for a, b in itertools.pairwise(free))
+    assert free_travel > 1.5 * travel
     # Speed: a jump in |u| asks v_d's rate for more than eta a_max_x without the limit.
     for gains, expect_above in ((GAINS, True), (limited, False)):
         controller = FormationController(gains)
@@ -171,15 +206,27 @@ def test_command_filter_gains_are_validated(changes: dict[str, Any], match: str)
 
 
 def test_the_configuration_refuses_a_command_filter_with_the_feedforward(tmp_path: Path) -> None:
-    assert ControllerConfig(command_filter=CommandFilterConfig()).command_filter is not None
+    started = DifferentiatorConfig(initial="first_input")
+    on = ControllerConfig(command_filter=CommandFilterConfig(), differentiator=started)
+    assert on.command_filter is not None
     with pytest.raises(ValueError, match="choose one"):
-        ControllerConfig(feedforward="acceleration", command_filter=CommandFilterConfig())
+        ControllerConfig(
+            feedforward="acceleration", command_filter=CommandFilterConfig(), differentiator=started
+        )
+    with pytest.raises(ValueError, match="first_input"):
+        ControllerConfig(command_filter=CommandFilterConfig())  # x1 would start at zero
     path = tmp_path / "s.yaml"
     path.write_text(
         "base: " + str(Path("configs/case3-ca.yaml").resolve()) + "\n"
         "controller: {feedforward: acceleration, command_filter: {lead: 1.0}}\n"
     )
     with pytest.raises(ConfigError, match=r"controller: command_filter .* choose one"):
+        load_scenario(path)
+    path.write_text(
+        "base: " + str(Path("configs/case3.yaml").resolve()) + "\n"
+        "controller: {command_filter: {lead: 1.0}, differentiator: {initial: zero}}\n"
+    )
+    with pytest.raises(ConfigError, match=r"command_filter needs differentiator\.initial"):
         load_scenario(path)
     path.write_text(
         "base: " + str(Path("configs/case3-ca.yaml").resolve()) + "\n"

@@ -148,3 +148,10 @@ def test_a_scenario_with_the_command_filter_gives_its_lead_to_every_loop(tmp_pat
     assert loops and all(g.command_filter_lead == 0.7 for loop in loops for g in loop.axis_gains)
     plain = follower_loops(load_scenario(CONFIGS / "case3.yaml"))
     assert all(g.command_filter_lead is None for loop in plain for g in loop.axis_gains)
+
+
+def test_the_outer_gain_sweep_keeps_the_command_filter() -> None:
+    from formation.latency_budget import scaled_outer
+
+    (scaled,) = scaled_outer([LoopGains(1.5, 4.5, 15.0, "critical", 0.9)], 2.0)
+    assert scaled == LoopGains(3.0, 4.5, 15.0, "critical", 0.9)

@@ -9,7 +9,7 @@ penalties once the worst RMS error (last 10 s) passes 0.125 m, the slowest settl
 2 %) with a margin. Trials go to an SQLite study, so several processes can share one
 and a stopped search resumes::
 
-    .venv/bin/python docs/scripts/tune_case3_ca.py STUDY.db --seeds 0,1,2 --trials 100
+    .venv/bin/python docs/scripts/tune_case3_ca.py STUDY.db --seeds 0,1,2 --from-scenario
     .venv/bin/python docs/scripts/tune_case3_ca.py STUDY.db --best   # its best, as YAML
 
 It needs the ``sweep`` extra (optuna). ``formation tune`` is the general tool; its
@@ -82,6 +82,29 @@ def changes(p: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def current(data: dict[str, Any]) -> dict[str, Any]:
+    """The trial parameters of a scenario mapping (what :func:`changes` writes)."""
+    c, e = data["controller"], data["estimator"]
+    p: dict[str, Any] = {
+        "lead": c["command_filter"]["lead"],
+        "eta": c["command_filter"]["rate_limit"],
+        "R": c["differentiator"]["R"],
+        "phi": c["inner"]["boundary_layer"],
+        "jerk": e["jerk_sigma_m_s3"],
+        "gate": e["gate_nis"],
+        "reinit": e["reinit_after_rejections"],
+    }
+    for name, values in (
+        ("a", c["outer"]["a"]),
+        ("rho", c["outer"]["rho"]),
+        ("k", c["inner"]["k"]),
+        ("b", c["inner"]["b"]),
+        ("ri", c["inner"]["rho"]),
+    ):
+        p.update({f"{name}{i}": v for i, v in enumerate(values)})
+    return p
+
+
 def worst(p: dict[str, Any], seeds: list[int]) -> dict[str, float]:
     """The worst follower's figures over the seeds."""
     base = merged(load_scenario_mapping(SCENARIO), changes(p))
@@ -89,12 +112,13 @@ def worst(p: dict[str, Any], seeds: list[int]) -> dict[str, float]:
     for seed in seeds:
         metrics = fly_in_memory({**base, "seed": seed})
         followers = [v for v in metrics["vehicles"] if v["role"] == "follower"]
+        settle = summarise(metrics)["max_settle_s"]  # None: some UAV never settles
         rows.append(
             {
                 "rms": max(v["rms_error_last_10s_m"] for v in followers),
                 "sat": 100.0 * max(v["saturated_fraction"] for v in followers),
                 "chat": max(v["input_chatter_m_s2"] for v in followers),
-                "settle": summarise(metrics)["max_settle_s"] or 60.0,
+                "settle": 60.0 if settle is None else settle,
             }
         )
     return {key: max(row[key] for row in rows) for key in rows[0]}
@@ -118,6 +142,9 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=100)
     parser.add_argument("--sampler-seed", type=int, default=0)
     parser.add_argument("--best", action="store_true", help="print the best trial's keys")
+    parser.add_argument(
+        "--from-scenario", action="store_true", help="try the scenario's own values first"
+    )
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     study = optuna.create_study(
@@ -130,6 +157,9 @@ def main() -> None:
         print(yaml.safe_dump(changes(study.best_trial.params), sort_keys=False))
         print(f"# worst over seeds {args.seeds}: {study.best_trial.user_attrs}")
         return
+
+    if args.from_scenario:
+        study.enqueue_trial(current(load_scenario_mapping(SCENARIO)))
 
     def objective(trial: optuna.Trial) -> float:
         p: dict[str, Any] = {k: trial.suggest_float(k, lo, hi) for k, (lo, hi) in RANGES.items()}
