@@ -8,9 +8,10 @@ written as YAML lists; UDP addresses; system ids.
 
 from __future__ import annotations
 
+import ipaddress
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator
 
 from mavlink_dialect import ports
 
@@ -53,6 +54,26 @@ class Address(Model):
     host: str = ports.DEFAULT_HOST
     """IPv4 address or host name."""
     port: Port
+
+    @field_validator("host")
+    @classmethod
+    def _ipv4_or_name(cls, host: str) -> str:
+        """What ``socket.gethostbyname`` can look up: an IPv6 literal never resolves
+        there (every socket here is IPv4), and a name that is not valid IDNA or holds a
+        NUL makes it raise something other than OSError."""
+        try:
+            literal = ipaddress.ip_address(host)
+        except ValueError:
+            literal = None
+        if literal is not None and literal.version != 4:
+            raise ValueError(f"{host!r}: an IPv6 address (these sockets are IPv4)")
+        if not host or "\0" in host:
+            raise ValueError("empty host name, or one with a NUL")
+        try:
+            host.encode("idna")
+        except UnicodeError as exc:
+            raise ValueError(f"{host!r} is not a valid host name ({exc})") from None
+        return host
 
 
 class HomeConfig(Model):

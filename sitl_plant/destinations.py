@@ -57,7 +57,7 @@ class ResolvedAddresses:
         self.resolved = []
         for address in self.addresses:
             try:
-                self.resolved.append((self._resolve(address.host), address.port))
+                self.resolved.append((self._lookup(address.host), address.port))
             except OSError:
                 if strict:
                     raise
@@ -65,6 +65,14 @@ class ResolvedAddresses:
                 self.failures += 1
         self._next_s = now_s + self.refresh_s
         return [i for i, r in enumerate(self.resolved) if r is not None]
+
+    def _lookup(self, host: str) -> str:
+        """The resolver's answer; any error of it (a name the configuration let through
+        that the resolver refuses with a ValueError) as the OSError a failed look-up is."""
+        try:
+            return self._resolve(host)
+        except ValueError as exc:
+            raise OSError(f"{host!r}: {exc}") from None
 
     def __getitem__(self, index: int) -> tuple[str, int] | None:
         return self.resolved[index]
@@ -81,7 +89,7 @@ class ResolvedAddresses:
             if previous is not None and _is_literal(address.host):
                 continue
             try:
-                host = self._resolve(address.host)
+                host = self._lookup(address.host)
             except OSError:
                 self.failures += 1
                 continue

@@ -76,3 +76,30 @@ def test_a_companion_address_that_does_not_resolve_at_start_is_found_later() -> 
     dns.table["companion-4"] = "172.18.0.6"
     assert to.refresh(3.0) == [1]
     assert to.changes == 1
+
+
+@pytest.mark.parametrize(
+    ("host", "why"),
+    [("::1", "IPv6"), ("a..b", "not a valid host name"), ("x" * 70, "not a valid host name")],
+)
+def test_an_address_the_resolver_could_not_take_is_refused_in_the_configuration(
+    host: str, why: str
+) -> None:
+    """``socket.gethostbyname`` never resolves an IPv6 literal (and a plant that took one
+    would wait for it for good), and raises UnicodeError, not OSError, on an empty
+    label or one over 63 characters (a traceback at the plant's start)."""
+    with pytest.raises(ValueError, match=why):
+        Address(host=host, port=5003)
+    assert Address(host="uav3-companion", port=5003).host == "uav3-companion"
+
+
+def test_a_resolver_error_that_is_not_an_oserror_is_a_failed_look_up() -> None:
+    def resolve(host: str) -> str:
+        raise UnicodeError("label too long")
+
+    lenient = ResolvedAddresses([Address(host="companion-9", port=5003)], resolve)
+    assert lenient.start(0.0, strict=False) == []
+    assert lenient.failures == 1
+    strict = ResolvedAddresses([Address(host="companion-9", port=5003)], resolve)
+    with pytest.raises(OSError, match="label too long"):
+        strict.start(0.0)
