@@ -2,8 +2,8 @@
 # constant-acceleration EKF (9 states) estimates the reference's velocity without
 # the constant-velocity model's lag; the sliding terms' sign() has a boundary layer;
 # the Eq. (11) differentiators are critically damped; the command filter makes each
-# sliding surface track its differentiator's x1 + lag x2 (the estimate's noise
-# low-passed) with each reference's rate held to 69 % of what its input can fly.
+# sliding surface track its differentiator's x1 + lead lag x2 (the estimate's noise
+# low-passed) with each reference's rate held to 85 % of what its input can fly.
 # The gains come from a search flying case 3 in memory on seeds 0-2
 # (docs/scripts/tune_case3_ca.py; README, "Beyond the paper").
 base: case3.yaml
@@ -11,15 +11,15 @@ name: case3-ca
 description: "Paper case 3, constant-acceleration EKF, boundary layer, command filter"
 
 controller:
-  outer: {a: [1.04, 1.295, 1.364], rho: [0.819, 2.186, 1.329]}
+  outer: {a: [0.905, 0.934, 1.278], rho: [0.987, 1.948, 1.481]}
   inner:
-    k: [0.706, 2.533, 1.663]
+    k: [0.688, 2.986, 1.026]
     tau: [0.05, 0.05, 0.05]
-    b: [0.335, 0.703, 0.463]
-    rho: [5.345, 6.393, 5.092]
-    boundary_layer: 0.268
-  differentiator: {form: critical, R: 22.062, initial: first_input}
-  command_filter: {lead: 1.007, rate_limit: 0.689}
+    b: [0.205, 0.385, 0.461]
+    rho: [4.707, 5.96, 3.64]
+    boundary_layer: 0.48
+  differentiator: {form: critical, R: 26.406, initial: first_input}
+  command_filter: {lead: 0.893, rate_limit: 0.847}
   # The acceleration feed-forward (the estimator's acceleration chain-ruled into the
   # inner references' derivatives) replaces the differentiators the command filter
   # filters: the two do not go together (README, "Beyond the paper").
@@ -27,10 +27,9 @@ controller:
 
 estimator:
   process_model: constant_acceleration
-  jerk_sigma_m_s3: 3.103
-  # A wider gate and a longer run of rejections before a restart: with the defaults
-  # (99.9 %, 10) the start's manoeuvres (every UAV from rest at full acceleration) made
-  # six of the seven followers restart their filter in the first 2 s, each restart
-  # beginning again at zero velocity.
-  gate_nis: 37.215
-  reinit_after_rejections: 19
+  jerk_sigma_m_s3: 3.548
+  # The search's gate and rejections before a restart: with the defaults (99.9 %, 10)
+  # seeds 2 and 3 restart a follower's filter mid-flight (UAV 8 at 7.97 s, UAV 7 at
+  # 15.36 s), beginning again at zero velocity; with these, none of seeds 0-3 does.
+  gate_nis: 28.919
+  reinit_after_rejections: 13

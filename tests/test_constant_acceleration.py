@@ -200,8 +200,8 @@ def test_the_configuration_wires_the_switch_and_refuses_it_without_an_accelerati
     scenario = load_scenario(CONFIGS / "case3-ca.yaml")
     gains = controller_gains(companion_config(scenario, 2, lockstep=True))
     assert gains.feedforward is Feedforward.NONE
-    assert gains.boundary_layer == (0.268, 0.268, 0.268)  # the boundary layer is flown
-    assert gains.command_filter_lead == 1.007 and gains.command_filter_rate_limit == 0.689
+    assert gains.boundary_layer == (0.48, 0.48, 0.48)  # the boundary layer is flown
+    assert gains.command_filter_lead == 0.893 and gains.command_filter_rate_limit == 0.847
     # The feed-forward replaces the differentiators the command filter filters: off.
     data = scenario_dict(
         "case3-ca", controller={"feedforward": "acceleration", "command_filter": None}

@@ -44,8 +44,8 @@ def test_case3_ca_saturates_at_most_two_percent_of_follower_inputs(
 ) -> None:
     """The command filter keeps each reference within what its input can fly and its
     noise out of the surfaces (README, Beyond the paper): without it
-    (``command_filter: null``, the same gains) 2.3-8.1 % of the followers' inputs
-    saturate, and with the default gate (99.9 %, 10 rejections) UAV 8's 3.5 %."""
+    (``command_filter: null``, the same gains) 2.1-4.8 % of the followers' inputs
+    saturate."""
     _, followers = case3_ca
     for v in followers:
         assert v["saturated_fraction"] <= 0.02, v
