@@ -97,9 +97,10 @@ class CommandFilterConfig(Model):
     """How much of the filter's ramp lag (``1 / (2R)`` paper form, ``2 / R`` critical) is
     put back: 0 tracks x1 (a plain low-pass), 1 follows a ramp without lag."""
     rate_limit: float | None = Field(default=None, gt=0, le=1)
-    """None: rates unbounded; eta: |v_d rate| <= eta a_max_x, |gamma_d rate| <= eta a_max_y / V,
-    |chi_d rate| <= eta a_max_z / V, so that (1 - eta) of each input is left to the
-    feedback."""
+    """None: rates unbounded; eta: each differentiator's x1 moves, and its x2 is, at most
+    eta a_max_x (speed), eta a_max_y / V (gamma_d) or eta a_max_z / V (chi_d), so that
+    (1 - eta) of each input is left to the feedback (the tracked reference x1 + lead lag
+    x2 may move faster while x2 changes)."""
 
 
 class ControllerConfig(Model):

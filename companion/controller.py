@@ -139,6 +139,10 @@ class ControllerGains:
             raise ValueError("command_filter_rate_limit must be in (0, 1], with a lead")
         if lead is not None and self.feedforward is Feedforward.ACCELERATION:
             raise ValueError("the command filter filters the differentiators: not with feedforward")
+        if lead is not None and not self.differentiator_initialise_on_first_input:
+            raise ValueError(
+                "the command filter's x1 is the reference: start it on its first input"
+            )
 
     def differentiator_params(self) -> DifferentiatorParams:
         """The differentiators' parameters."""

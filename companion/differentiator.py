@@ -195,10 +195,12 @@ class SecondOrderDifferentiator:
         x1 moves by at most ``limit * periods * dt`` from where it was (wrapped in angle
         mode) and x2 is clipped to ``[-limit, limit]``, and the next step starts from
         there -- a rate-limited command filter. Returns x2."""
+        if not limit >= 0.0:  # NaN too
+            raise ValueError(f"a rate limit must be >= 0, got {limit}")
         before = self._x1
-        fresh = self._fresh
+        started_on_input = self._fresh and self._init_first
         self.step(n, periods)
-        if not fresh:  # a first input sets x1 where it is
+        if not started_on_input:  # a first input that sets x1 sets it where it is
             cap = limit * periods * self._dt_s
             moved = self._x1 - before
             if self._angle:

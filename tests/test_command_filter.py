@@ -66,15 +66,17 @@ def test_ramp_lag_is_how_far_x1_trails_a_ramp(form: DifferentiatorForm) -> None:
     )
 
 
+@pytest.mark.parametrize("sign", [1.0, -1.0])
 @pytest.mark.parametrize("angle", [False, True])
-def test_a_rate_limited_step_holds_x1_and_x2_to_the_rate(angle: bool) -> None:
-    """A step input of 1 (across +-pi in angle mode): the free filter's x1 jumps ahead
-    and its rate peaks far above the limit; limited, x1 climbs at the limit (one
-    ``limit dt`` a step, ``periods`` of them in one call) and x2 never passes it."""
+def test_a_rate_limited_step_holds_x1_and_x2_to_the_rate(angle: bool, sign: float) -> None:
+    """A step input of 1 up or down (across +-pi in angle mode): the free filter's x1
+    jumps ahead and its rate peaks far above the limit; limited, x1 moves at the limit
+    (one ``limit dt`` a step, ``periods`` of them in one call) and x2 never passes it."""
     params = DifferentiatorParams(
         r_per_s=15.0, dt_s=DT, form=DifferentiatorForm.CRITICAL, initialise_on_first_input=True
     )
-    start, target = (3.0, 3.0 + 1.0 - 2 * math.pi) if angle else (0.0, 1.0)
+    start = 3.0 * sign if angle else 0.0
+    target = wrap_pi(start + sign) if angle else sign
     free = SecondOrderDifferentiator(params, angle=angle)
     limited = SecondOrderDifferentiator(params, angle=angle)
     free.step(start)
@@ -83,29 +85,42 @@ def test_a_rate_limited_step_holds_x1_and_x2_to_the_rate(angle: bool) -> None:
     xs, rates = [], []
     for _ in range(50):
         free.step(target)
-        rates.append(limited.step_rate_limited(target, 0.5))
+        rates.append(sign * limited.step_rate_limited(target, 0.5))
         xs.append(limited.x1)
-    moves = [wrap_pi(b - a) for a, b in zip([start, *xs], xs, strict=False)]
+    moves = [sign * wrap_pi(b - a) for a, b in zip([start, *xs], xs, strict=False)]
     assert max(moves) == pytest.approx(0.5 * DT, rel=1e-12)  # the limit, a step at a time
     assert min(moves) > 0.0
     assert max(rates) == pytest.approx(0.5, rel=1e-12)
-    assert wrap_pi(xs[-1] - start) == pytest.approx(50 * 0.5 * DT, rel=1e-9)
+    assert sign * wrap_pi(xs[-1] - start) == pytest.approx(50 * 0.5 * DT, rel=1e-9)
     # Unlimited, the same input moves x1 much faster.
     reference = SecondOrderDifferentiator(params, angle=angle)
     reference.step(start)
     for _ in range(5):
         reference.step(target)
-    assert wrap_pi(reference.x1 - start) > 4 * 5 * 0.5 * DT
+    assert sign * wrap_pi(reference.x1 - start) > 4 * 5 * 0.5 * DT
     # Missed steps: one call of 20 periods moves x1 at most 20 limit dt.
     late = SecondOrderDifferentiator(params, angle=angle)
     late.step_rate_limited(start, 0.5)
     late.step_rate_limited(target, 0.5, periods=20)
-    assert wrap_pi(late.x1 - start) == pytest.approx(20 * 0.5 * DT, rel=1e-12)
+    assert sign * wrap_pi(late.x1 - start) == pytest.approx(20 * 0.5 * DT, rel=1e-12)
     # Within the limit it is the plain step.
     slow, plain = SecondOrderDifferentiator(params), SecondOrderDifferentiator(params)
     for k in range(100):
-        assert slow.step_rate_limited(0.1 * k * DT, 0.5) == plain.step(0.1 * k * DT)
+        n = sign * 0.1 * k * DT
+        assert slow.step_rate_limited(n, 0.5) == plain.step(n)
         assert slow.x1 == plain.x1
+
+
+def test_a_filter_started_at_zero_is_limited_from_its_first_step() -> None:
+    """Without ``initialise_on_first_input`` x1 starts at 0 and the first step is limited
+    like any other; a limit below zero (or NaN) is refused."""
+    params = DifferentiatorParams(r_per_s=15.0, dt_s=DT, form=DifferentiatorForm.CRITICAL)
+    d = SecondOrderDifferentiator(params)
+    d.step_rate_limited(10.0, 1.0)
+    assert d.x1 == pytest.approx(1.0 * DT, rel=1e-12)
+    for bad in (-0.1, math.nan):
+        with pytest.raises(ValueError, match="rate limit"):
+            SecondOrderDifferentiator(params).step_rate_limited(1.0, bad)
 
 
 def test_with_lead_one_the_references_follow_a_turn_without_lag() -> None:
@@ -198,6 +213,10 @@ def test_the_filtered_references_carry_less_of_the_estimates_noise() -> None:
         ({"command_filter_rate_limit": 0.5}, "with a lead"),
         ({"command_filter_lead": 1.0, "command_filter_rate_limit": 0.0}, "rate_limit"),
         ({"command_filter_lead": 1.0, "command_filter_rate_limit": 1.5}, "rate_limit"),
+        (
+            {"command_filter_lead": 1.0, "differentiator_initialise_on_first_input": False},
+            "first input",
+        ),
     ],
 )
 def test_command_filter_gains_are_validated(changes: dict[str, Any], match: str) -> None:
