@@ -117,8 +117,9 @@ class ControllerGains:
     """None: the surfaces are against the raw inner references (the paper); else against
     each differentiator's ``x1 + lead * lag * x2`` (the command filter, issue 12)."""
     command_filter_rate_limit: float | None = None
-    """With the command filter: None, or eta in (0, 1]: each differentiator's rate x2 is
-    clipped to ``eta a_max_x`` (speed), ``eta a_max_y / V`` and ``eta a_max_z / V`` (angles)."""
+    """With the command filter: None, or eta in (0, 1]: each differentiator (x1's steps and
+    x2) held to the rate ``eta a_max_x`` (speed), ``eta a_max_y / V`` or ``eta a_max_z / V``
+    (angles)."""
 
     def __post_init__(self) -> None:
         for name in ("a_m_s", "rho_per_m", "k_per_s", "tau", "b", "rho_inner"):
