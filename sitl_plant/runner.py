@@ -271,8 +271,11 @@ class PlantRunner:
             poller.register(self.control_fd, select.POLLIN)
         core = self.core
 
+        pinned = bool(self._pinned)
+
         def pump(timeout_s: float) -> None:
-            self._follow_companion_addresses()
+            if pinned:  # nothing to look up (and no clock read) without companion_address
+                self._follow_companion_addresses()
             for fd, _ in poller.poll(max(0.0, timeout_s) * 1000.0):
                 entry = fds.get(fd)
                 if fd == self.control_fd:
