@@ -31,7 +31,7 @@ from sitl_plant.core import TRUTH_COLUMNS
 from sitl_plant.records import TLOG_FILE, format_truth_row
 from tests.support.formation_run import live_formation, start_to_end
 from tests.support.processes import FORMATION, wait_until
-from tests.support.scenarios import scenario_dict, write_scenario
+from tests.support.scenarios import ports_of, scenario_dict, write_scenario
 
 KEY_HEX = bytes(range(KEY_BYTES)).hex()
 OTHER_KEY = bytes(range(1, KEY_BYTES + 1))
@@ -314,60 +314,60 @@ def _setpoint(sysid: int) -> Any:
     )
 
 
+def hostile_frames(sysid: int) -> tuple[list[bytes], list[bytes], list[bytes]]:
+    """Setpoints for ``sysid``, ten frames a datagram, encoded before any run (so the
+    sender costs the machine only its sendto calls): 1,000 datagrams unsigned, 1,000
+    signed with another key, and 1,000 single frames signed with the fleet's key but
+    stamped before the run (what a capture replayed later carries)."""
+    key = bytes.fromhex(KEY_HEX)
+    replayer = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(key, initial_timestamp=1000))
+    forger = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(OTHER_KEY, initial_timestamp=1))
+    plain = MavCodec(sysid, COMPANION_COMPONENT_ID)
+    unsigned = [b"".join(plain.encode(_setpoint(sysid)) for _ in range(10)) for _ in range(1000)]
+    forged = [b"".join(forger.encode(_setpoint(sysid)) for _ in range(10)) for _ in range(1000)]
+    replays = [replayer.encode(_setpoint(sysid)) for _ in range(1000)]
+    return unsigned, forged, replays
+
+
+def attack(port: int, frames: tuple[list[bytes], list[bytes], list[bytes]]) -> None:
+    """The frames to 127.0.0.1:port, ~4,000 a second. Each is checked (HMAC) by the plant
+    in Python: at 10 times that rate (bursts of 100 batches) the check took the plant's
+    time from the real companion's setpoints, whose datagrams then waited or were
+    dropped behind the flood, and UAV 3 swerved (RMS 0.65 m, once)."""
+    unsigned, forged, replays = frames
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hostile:
+        for batch in range(1000):
+            hostile.sendto(unsigned[batch], ("127.0.0.1", port))
+            hostile.sendto(forged[batch], ("127.0.0.1", port))
+            if batch % 10 == 0:
+                at = batch // 10 * 10
+                hostile.sendto(b"".join(replays[at : at + 10]), ("127.0.0.1", port))
+            time.sleep(0.005)
+
+
 @pytest.mark.processes
 def test_a_hostile_sender_is_refused_by_cause_while_a_signed_real_time_run_flies_on(
     tmp_path: Path,
 ) -> None:
     """Against UAV 3's link of a running signed real-time case 1, from another socket on
-    loopback: 10,000 unsigned setpoints, 10,000 signed with another key, 1,000 signed
-    with the fleet's key but stamped before the run (what a capture replayed later
-    carries), ten frames a datagram. None is applied (no step of UAV 3 flies the
-    hostile acceleration); each is counted by its cause; the run completes; and the
-    formation's RMS is within 10 % of an undisturbed run's. In real time an undisturbed
-    run's RMS itself varies from run to run (0.040-0.20 m seen on these machines), so
-    when the first undisturbed run is the better by more than 10 %, a second one is
-    flown and the worse of the two is the reference. Every hostile frame is encoded
-    before the run, so the sender costs the machine only its sendto calls."""
-    duration = 14.0
-    data = signed_case1(tmp_path, duration_s=duration)
-    key = bytes.fromhex(KEY_HEX)
+    loopback: 10,000 unsigned setpoints, 10,000 signed with another key, 1,000 replayed
+    (:func:`hostile_frames`). None is applied (no step of UAV 3 flies the hostile
+    acceleration); each is counted by its cause; the run completes.
+
+    The issue's "the formation's RMS within 10 % of an undisturbed run" is the lockstep
+    test below, where it holds exactly (the same truth byte for byte): in real time an
+    undisturbed signed case 1 itself varies from run to run far more than 10 % (0.040 to
+    1.48 m seen, UAV 3 restarting its filter 0 to 9 times in a run; a finding for the
+    real-time work), so no bound between two real-time runs could hold reliably."""
     sysid = 3
-    replayer = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(key, initial_timestamp=1000))
-    forger = MavCodec(sysid, COMPANION_COMPONENT_ID, Signing(OTHER_KEY, initial_timestamp=1))
-    plain = MavCodec(sysid, COMPANION_COMPONENT_ID)
-    replays = [replayer.encode(_setpoint(sysid)) for _ in range(1000)]
-    unsigned = [b"".join(plain.encode(_setpoint(sysid)) for _ in range(10)) for _ in range(1000)]
-    forged = [b"".join(forger.encode(_setpoint(sysid)) for _ in range(10)) for _ in range(1000)]
-
-    def quiet_rms(name: str) -> float:
-        (tmp_path / name).mkdir()
-        with live_formation(tmp_path / name, duration_s=duration, **_without(data)) as quiet:
-            assert quiet.process.wait(120) == 0
-        metrics = json.loads((quiet.run_dir / "metrics.json").read_text())
-        return float(metrics["formation_rms_error_last_10s_m"])
-
-    quiet = [quiet_rms("quiet")]
-    (tmp_path / "attacked").mkdir()
-    with live_formation(tmp_path / "attacked", duration_s=duration, **_without(data)) as live:
-        port = live.link_base_port + 2
+    frames = hostile_frames(sysid)
+    data = signed_case1(tmp_path, duration_s=14.0)
+    with live_formation(tmp_path, duration_s=14.0, **_without(data)) as live:
         tlog = live.run_dir / TLOG_FILE
-        # Once the formation has settled (4.5 s of UAV 3's FORMATION_STATUS; case 1 settles
-        # by 2.6 s): an attack in the transient delayed UAV 3's settling by 0.9 s, and the
-        # RMS from 4 s on rose past the bound (0.060 against 1.1 x 0.044, once).
+        # Once the formation has settled (4.5 s of UAV 3's FORMATION_STATUS).
         wait_until(lambda: sysid in read_statuses(tlog) and read_statuses(tlog)[sysid].samples
                    >= 450, 60, "the formation settled")  # fmt: skip
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hostile:
-            for batch in range(1000):
-                hostile.sendto(unsigned[batch], ("127.0.0.1", port))
-                hostile.sendto(forged[batch], ("127.0.0.1", port))
-                if batch % 10 == 0:
-                    at = batch // 10 * 10
-                    hostile.sendto(b"".join(replays[at : at + 10]), ("127.0.0.1", port))
-                # ~4,000 frames a second, each checked (HMAC) by the plant in Python: at
-                # 10 times that rate (bursts of 100 batches) the check took the plant's
-                # time from the real companion's setpoints, whose datagrams then waited or
-                # were dropped behind the flood, and UAV 3 swerved (RMS 0.65 m, once).
-                time.sleep(0.005)
+        attack(live.link_base_port + sysid - 1, frames)
         assert live.process.wait(120) == 0
     assert_no_hostile_input(live.run_dir, sysid)
     counters = json.loads((live.run_dir / "counters.json").read_text())
@@ -375,11 +375,36 @@ def test_a_hostile_sender_is_refused_by_cause_while_a_signed_real_time_run_flies
     assert plant["link_error_unsigned"] == 10_000
     assert plant["link_error_bad_signature"] == 10_000
     assert plant["link_error_replay"] == 1_000
-    attacked = json.loads((live.run_dir / "metrics.json").read_text())
-    rms = attacked["formation_rms_error_last_10s_m"]
-    if rms > 1.1 * quiet[0]:
-        quiet.append(quiet_rms("quiet-again"))
-    assert rms <= 1.1 * max(quiet), (attacked, quiet)
+
+
+@pytest.mark.processes
+def test_a_hostile_sender_leaves_a_signed_lockstep_run_the_undisturbed_truth(
+    tmp_path: Path,
+) -> None:
+    """The same attack against UAV 3's link while a signed case 1 flies in lockstep: the
+    truth is the undisturbed run's byte for byte (so is every follower's RMS, the
+    issue's "within 10 % of an undisturbed run" with nothing to spare), every frame the
+    plant read was refused by its cause, and the run completes. The undisturbed truth
+    is the unsigned case 1 flown in memory (a signed run flies it: the test above)."""
+    sysid = 3
+    frames = hostile_frames(sysid)
+    data = signed_case1(tmp_path, duration_s=30.0)
+    flying = start_to_end(tmp_path, data, "attacked", "--lockstep", "--no-plots")
+    port = ports_of(tmp_path / "attacked.yaml")[0] + sysid - 1
+    tlog = tmp_path / "attacked" / TLOG_FILE
+    wait_until(lambda: tlog.exists() and sysid in read_statuses(tlog), 60, "UAV 3 flying")
+    attack(port, frames)
+    undisturbed, _ = truth_in_memory(
+        write_scenario(tmp_path, scenario_dict("case1", duration_s=30.0), "u.yaml")
+    )
+    out, code, output = flying.result()
+    assert code == 0, output
+    assert (out / "truth.csv").read_bytes() == undisturbed
+    counters = json.loads((out / "counters.json").read_text())
+    plant = counters.get("plant", counters)
+    # The run may end before the last datagrams arrive: what it read, it refused.
+    for cause, sent in (("unsigned", 10_000), ("bad_signature", 10_000), ("replay", 1_000)):
+        assert 0 < plant[f"link_error_{cause}"] <= sent, (cause, plant)
 
 
 def _without(data: dict[str, Any]) -> dict[str, Any]:
