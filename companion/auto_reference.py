@@ -89,11 +89,12 @@ class AutoReference:
         own_pos_ned_m: Vec3,
         own_chi_rad: float,
         own_gamma_rad: float,
+        pose_variance: Vec3 = (0.0, 0.0, 0.0),
     ) -> UpdateOutcome | None:
         """Update ``sysid``'s track; None when it has no room (``max_tracks``)."""
         protect = (self.selector.current, self.selector.designated)
         return self.tracks.update(
-            sysid, measurement, own_pos_ned_m, own_chi_rad, own_gamma_rad, protect
+            sysid, measurement, own_pos_ned_m, own_chi_rad, own_gamma_rad, protect, pose_variance
         )
 
     def estimator(self) -> NeighbourEstimator | None:

@@ -153,9 +153,25 @@ class EstimatorConfig(Model):
     gate_nis: float = Field(default=16.27, gt=0)
     """Measurements with a larger normalised innovation squared are rejected (3 dof, 99.9%)."""
     reinit_after_rejections: int = Field(default=10, ge=1)
-    """Restart the filter from the next detection after this many rejections in a row."""
+    """A restart of the filter needs at least this many rejections in a row..."""
+    restart_window_s: float = Field(default=0.5, ge=0, le=10)
+    """...spanning at least this long (image time): persistent inconsistency, not a burst
+    of jittered or mispaired measurements."""
+    start_detections: int = Field(default=3, ge=1, le=100)
+    """A track starts with a position and velocity fitted through this many detections
+    (1: from its first detection at zero velocity, the paper's filter)..."""
+    start_span_s: float = Field(default=0.02, ge=0, le=5)
+    """...spanning at least this long (image time)."""
+    rerun_window_s: float = Field(default=0.5, ge=0, le=5)
+    """A measurement that arrives after later ones is used if it is at most this much older
+    than the filter's state (the filter runs the later ones again); older ones are dropped
+    as out of sequence."""
     coast_time_s: float = Field(default=1.0, ge=0)
     """After the last detection, track the prediction this long, then fly level."""
+    pairing_wait_s: float | None = Field(default=None, ge=0, le=1)
+    """Real time: how long a camera packet newer than the newest telemetry waits for the
+    telemetry of its image time before its pose is extrapolated; None: 1.5 telemetry
+    periods as measured, at most 0.1 s (lockstep always waits: the telemetry comes)."""
 
 
 class VehicleLimits(Model):

@@ -5,10 +5,17 @@ camera), datagrams out (``take_outgoing``, all to the autopilot), and timers
 (``next_timer_s``, ``handle_timer``); ``now_s`` is the runner's clock. The data
 path: camera packet -> estimator -> controller -> setpoint.
 
-The estimator needs the vehicle's own pose at each image's time. In lockstep
-a camera packet waits for the telemetry of its step and the pose is
-interpolated; in real time it is used at once, with the pose extrapolated
-from the latest telemetry by its rates (a few milliseconds).
+The estimator needs the vehicle's own pose at each image's time: camera and
+telemetry are merged by their timestamps, in lockstep and real time alike. A
+camera packet waits until telemetry at or after its image time has arrived
+and is then paired with the pose interpolated there (packets released
+together are used in image-time order; one older than the filter's state
+makes the filter run the later ones again). In real time the wait is bounded
+(``estimator.pairing_wait_s``, by default 1.5 telemetry periods as measured, at
+most ``MAX_PAIRING_WAIT_S``): past it the pose is extrapolated with this
+companion's own commands since the newest telemetry, the measurement's
+variances are inflated for that pose's uncertainty, and the case is counted
+(``camera_pose_extrapolated``). In lockstep the telemetry always comes.
 
 When does it control?
 
@@ -61,7 +68,7 @@ from companion.estimator import (
 )
 from companion.offsets import ReferenceFrameOffset
 from companion.outputs import OutputProfile, OutputStep, make_profile
-from companion.own_state import OwnStateTracker
+from companion.own_state import CommandHistory, OwnStateTracker, extrapolated_pose
 from companion.process_models import process_model
 from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import FrameFilter, MavCodec, MavMessage
@@ -76,7 +83,11 @@ MSG_ID_FORMATION_STATUS = mavlink.MAVLINK_MSG_ID_FORMATION_STATUS
 FUTURE_IMAGE_TOLERANCE_S = 1.0
 """Camera images stamped later than the vehicle's time plus this are refused."""
 MAX_PENDING_FRAMES = 64
-"""Lockstep: camera packets kept for the coming telemetry step (older ones are dropped)."""
+"""Camera packets kept waiting for telemetry that covers them (older ones are dropped)."""
+MAX_PAIRING_WAIT_S = 0.1
+"""Real time: the longest a camera packet waits for its telemetry by default."""
+PAIRING_WAIT_PERIODS = 1.5
+"""...which is this many telemetry periods, as measured."""
 TELEMETRY_STALE_S = 1.0
 """Lockstep: without telemetry for this long the companion announces itself again."""
 REBOOT_BACKWARDS_MS = 1000
@@ -91,6 +102,9 @@ MAX_PERIODS = 50
 """Missed control steps the differentiators catch up on (beyond, Ad ** k is ~0)."""
 NAN3 = (math.nan, math.nan, math.nan)
 _NONE_WAITED: frozenset[int] = frozenset()
+EXTRAPOLATION_ACCEL_SHARE = 0.5
+"""An extrapolated pose is taken as uncertain by this share of the largest input bound: the
+vehicle flies its commands, but late and through its own response."""
 
 
 def controller_gains(config: CompanionConfig) -> ControllerGains:
@@ -184,6 +198,11 @@ class CompanionCore:
         self._estimator_params = EstimatorParams(
             nis_gate=estimator.gate_nis,
             max_consecutive_rejections=estimator.reinit_after_rejections,
+            restart_window_s=estimator.restart_window_s,
+            start_detections=estimator.start_detections,
+            start_span_s=estimator.start_span_s,
+            start_window_s=max(0.5, estimator.start_span_s),
+            rerun_window_s=estimator.rerun_window_s,
             initial_velocity_std_m_s=estimator.initial_velocity_sigma_m_s,
         )
         self._auto: AutoReference | None = (
@@ -228,11 +247,13 @@ class CompanionCore:
             else None,
         )
         self._reference_seen_s: float | None = None
-        self._lost = False
         self._answered_ms: int | None = None
-        self._pending: list[MavMessage] = []
-        """Lockstep: camera packets wait for the telemetry of their step (or a later one),
-        so that the pose at their image time is interpolated, not extrapolated."""
+        self._pending: list[tuple[MavMessage, float]] = []
+        """Camera packets (with their arrival on the runner's clock) waiting for telemetry
+        at or after their image time, so that the pose there is interpolated."""
+        self._commands = CommandHistory()
+        self._telemetry_period_s = 0.02
+        """Measured interval between position stamps (smoothed), for the pairing wait."""
         self._waited: set[int] | frozenset[int] = _NONE_WAITED
         """Ids of pending packets kept past a step, waiting for telemetry that covers them."""
         self._last_step_s: float | None = None
@@ -267,6 +288,8 @@ class CompanionCore:
         due = [self._next_heartbeat_s]
         if not self.lockstep and self._last_control_now_s is not None:
             due.append(self._control_due_s())
+        if not self.lockstep and self._pending:
+            due.append(min(arrived for _, arrived in self._pending) + self._pairing_wait_s())
         return min(due)
 
     def _control_due_s(self) -> float:
@@ -294,7 +317,11 @@ class CompanionCore:
             if self.own.latest is None:  # the stream it needs, before the first step
                 frames += self.engagement.before_telemetry()
             self.outgoing.append(b"".join(map(self.link.encode, frames)))
-        if self.lockstep or self.own.latest is None:
+        if self.lockstep:
+            return
+        if self._pending:
+            self._release_in_real_time(now_s)
+        if self.own.latest is None:
             return
         if self._last_control_now_s is None or now_s >= self._control_due_s() - 1e-6:
             self._control_now(now_s)
@@ -323,14 +350,16 @@ class CompanionCore:
                         self._start_flight()
                 else:
                     self._backwards = 0
+                previous = self.own.latest
                 if self.global_position:
                     self.own.on_global_position(msg)
                 else:
                     self.own.on_local_position(msg)
-                self._telemetry_now_s = now_s
+                self._telemetry_arrived(previous, int(msg.time_boot_ms), now_s)
             elif msg_type == "ATTITUDE":
+                previous = self.own.latest
                 self.own.on_attitude(msg)
-                self._telemetry_now_s = now_s
+                self._telemetry_arrived(previous, int(msg.time_boot_ms), now_s)
             elif msg_type == "HEARTBEAT":
                 if self._link_signed and not msg.get_signed():
                     # Accepted unsigned (a peer's presence), but no autopilot's state.
@@ -353,8 +382,26 @@ class CompanionCore:
         if self.lockstep and step_ms is not None:
             self._answered_ms = step_ms
             self._control(step_ms, step_ms / 1000.0)
-        elif not self.lockstep and self._last_control_now_s is None and self.own.latest:
-            self._control_now(now_s)
+        elif not self.lockstep and self.own.latest:
+            if self._last_control_now_s is None:
+                self._control_now(now_s)
+            else:
+                self._release_in_real_time(now_s)
+
+    def _telemetry_arrived(self, previous: OwnState | None, stamp_ms: int, now_s: float) -> None:
+        """Vehicle time runs from the newest telemetry's arrival (the latest again, as a
+        keepalive repeats it, counts; late telemetry, into the history by its stamp, does
+        not). The stamps' interval is measured."""
+        latest = self.own.latest
+        if latest is None or stamp_ms < latest.time_boot_ms:
+            return
+        self._telemetry_now_s = now_s
+        if latest is previous:
+            return
+        if previous is not None and latest.time_boot_ms > previous.time_boot_ms:
+            interval_s = (latest.time_boot_ms - previous.time_boot_ms) / 1000.0
+            period = self._telemetry_period_s
+            self._telemetry_period_s = period + 0.1 * (min(interval_s, 1.0) - period)
 
     def receive_camera(self, data: bytes, now_s: float) -> bool:
         """Camera packets; True when a detection of the reference was used (in lockstep:
@@ -375,20 +422,59 @@ class CompanionCore:
             if not msg.flags & mavlink.FORMATION_CAMERA_FLAGS_DETECTED:
                 self.counters["camera_not_detected"] += 1
                 continue
+            if len(self._pending) >= self._max_pending:  # no telemetry comes to use them
+                self._pending.pop(0)
+                self.counters["camera_pending_dropped"] += 1
+            self._pending.append((msg, now_s))
             if self.lockstep:
-                if len(self._pending) >= self._max_pending:  # no telemetry comes to use them
-                    self._pending.pop(0)
-                    self.counters["camera_pending_dropped"] += 1
-                self._pending.append(msg)
                 # used by the step whose telemetry comes next (if it is the reference's)
                 used |= self._auto is None or msg.detected_sysid == self._auto.current
-            else:
-                used |= self._measure(msg, self._vehicle_time_s(now_s))
-        if used and not self.lockstep and self.own.latest is not None:
+        if not self.lockstep:
+            used = self._release_in_real_time(now_s)
+        return used
+
+    def _release_in_real_time(self, now_s: float) -> bool:
+        """Real time: use the camera packets that can be paired now, and step the
+        controller at once if one of the reference was used."""
+        used = self._release(now_s, self._vehicle_time_s(now_s))
+        if used and self.own.latest is not None:
             self._last_frame_now_s = now_s
             last = self._last_control_now_s
             if last is None or now_s - last >= 0.5 * self.period_s:
                 self._control_now(now_s)
+        return used
+
+    def _pairing_wait_s(self) -> float:
+        configured = self.config.estimator.pairing_wait_s
+        if configured is not None:
+            return configured
+        return min(MAX_PAIRING_WAIT_S, PAIRING_WAIT_PERIODS * self._telemetry_period_s)
+
+    def _release(self, now_s: float, vehicle_s: float | None) -> bool:
+        """Use, in image-time order, every pending packet whose image time the telemetry
+        covers and, in real time, every one that has waited its bound; keep the rest."""
+        if not self._pending:
+            return False
+        newest = self.own.newest_time_s()
+        expired_before = now_s - self._pairing_wait_s()
+        future = None if vehicle_s is None else vehicle_s + FUTURE_IMAGE_TOLERANCE_S
+        ready: list[tuple[float, bool, MavMessage]] = []
+        waiting: list[tuple[MavMessage, float]] = []
+        for msg, arrived in self._pending:
+            image_time_s = msg.time_usec / 1e6
+            if newest is not None and image_time_s <= newest:
+                ready.append((image_time_s, False, msg))
+            elif future is not None and image_time_s > future:
+                ready.append((image_time_s, False, msg))  # refused by _measure
+            elif not self.lockstep and arrived <= expired_before:
+                ready.append((image_time_s, True, msg))
+            else:
+                waiting.append((msg, arrived))
+        self._pending = waiting
+        ready.sort(key=lambda r: r[0])
+        used = False
+        for _, extrapolate, msg in ready:
+            used |= self._measure(msg, vehicle_s, extrapolate)
         return used
 
     def _wanted(self, detected_sysid: int) -> bool:
@@ -398,16 +484,35 @@ class CompanionCore:
             return self._auto.wanted(detected_sysid)
         return self.path is None and detected_sysid == self.config.reference_sysid
 
-    def _measure(self, msg: MavMessage, vehicle_s: float | None) -> bool:
+    def _measure(self, msg: MavMessage, vehicle_s: float | None, extrapolate: bool) -> bool:
         image_time_s = msg.time_usec / 1e6
         if vehicle_s is not None and image_time_s > vehicle_s + FUTURE_IMAGE_TOLERANCE_S:
             # A camera clock ahead of the vehicle's would hold the estimator there for good.
             self.counters["camera_from_the_future"] += 1
             return False
-        pose = self.own.pose_at(image_time_s)
-        if pose is None:
+        latest = self.own.latest
+        if latest is None:
             self.counters["camera_before_telemetry"] += 1
             return False
+        pose_variance = (0.0, 0.0, 0.0)
+        if extrapolate:
+            limits = self.config.limits
+            guess = extrapolated_pose(
+                latest,
+                image_time_s,
+                self._commands,
+                limits.v_min_m_s,
+                EXTRAPOLATION_ACCEL_SHARE * max(limits.a_max_m_s2),
+            )
+            pose = guess.pose
+            range_m = max(float(msg.range_m), 1e-3)
+            angle_var = guess.angle_var_rad2 + guess.position_var_m2 / range_m**2
+            pose_variance = (guess.position_var_m2, angle_var, angle_var)
+            self.counters["camera_pose_extrapolated"] += 1
+        else:
+            interpolated = self.own.pose_at(image_time_s)
+            assert interpolated is not None  # there is a state
+            pose = interpolated
         measurement = CameraMeasurement(
             image_time_s,
             float(msg.range_m),
@@ -418,7 +523,12 @@ class CompanionCore:
         )
         if self._auto is not None:
             outcome = self._auto.measure(
-                msg.detected_sysid, measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad
+                msg.detected_sysid,
+                measurement,
+                pose.pos_ned_m,
+                pose.chi_rad,
+                pose.gamma_rad,
+                pose_variance,
             )
             if outcome is None:
                 self.counters["camera_tracks_full"] += 1
@@ -429,15 +539,23 @@ class CompanionCore:
                 return False
             self.estimator = estimator  # a new one if its track restarted
         else:
-            if self._lost:
+            seen = self._reference_seen_s
+            lost_after_s = TRACKING_TIMEOUT_S + self.config.estimator.coast_time_s
+            if (
+                self.estimator.initialised
+                and seen is not None
+                and image_time_s - seen > lost_after_s
+            ):
+                # lost: a new track starts from detections again (level flight meanwhile)
                 self.estimator = self._new_estimator()
-                self._lost = False
             outcome = self.estimator.update(
-                measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad
+                measurement, pose.pos_ned_m, pose.chi_rad, pose.gamma_rad, pose_variance
             )
             self.counters[f"measurements_{outcome.value}"] += 1
         if outcome in (UpdateOutcome.ACCEPTED, UpdateOutcome.INITIALISED):
-            self._reference_seen_s = image_time_s
+            seen = self._reference_seen_s
+            # a late measurement, used by running the later ones again, is not news
+            self._reference_seen_s = image_time_s if seen is None else max(seen, image_time_s)
             return True
         return False
 
@@ -460,7 +578,6 @@ class CompanionCore:
             return int(mavlink.FORMATION_STATE_TRACKING)
         if age <= TRACKING_TIMEOUT_S + self.config.estimator.coast_time_s:
             return int(mavlink.FORMATION_STATE_COASTING)
-        self._lost = True
         return int(mavlink.FORMATION_STATE_LOST)
 
     def _control(self, stamp_ms: int, time_s: float) -> None:
@@ -468,21 +585,16 @@ class CompanionCore:
         assert own is not None
         clock = self._solve_clock
         started = clock() if clock else 0.0
-        waiting = []
-        for msg in self._pending:
-            image_time_s = msg.time_usec / 1e6
-            if time_s < image_time_s <= time_s + FUTURE_IMAGE_TOLERANCE_S:
-                # Telemetry lags the camera (a slow downlink): wait for a pose to
-                # interpolate rather than extrapolate a chattering attitude.
-                waiting.append(msg)
-                continue
-            late = self._last_step_s is not None and image_time_s <= self._last_step_s
-            if late and id(msg) not in self._waited:
-                # Its step is already answered: a run repeats only if this stays at 0.
-                self.counters["camera_late_for_its_step"] += 1
-            self._measure(msg, time_s)
-        self._pending = waiting
-        self._waited = {id(msg) for msg in waiting} if waiting else _NONE_WAITED
+        if self.lockstep:
+            last = self._last_step_s
+            for msg, _ in self._pending:
+                late = last is not None and msg.time_usec / 1e6 <= last
+                if late and id(msg) not in self._waited:
+                    # Its step is already answered: a run repeats only if this stays at 0.
+                    self.counters["camera_late_for_its_step"] += 1
+        self._release(0.0, time_s)
+        if self.lockstep:
+            self._waited = {id(m) for m, _ in self._pending} if self._pending else _NONE_WAITED
         last_step_s = self._last_step_s
         self._last_step_s = time_s
         periods = 1
@@ -546,6 +658,7 @@ class CompanionCore:
                 limits.a_max_m_s2,
                 limits.v_min_m_s,
             ).accel_cmd_m_s2
+        self._commands.record(time_s, accel)
         ned = velocity_frame_to_ned(*accel, own.chi_rad, own.gamma_rad)
         step = OutputStep(
             stamp_ms,
@@ -580,7 +693,6 @@ class CompanionCore:
         assert estimator is not None  # only a tracked neighbour is selected
         self.estimator = estimator
         self._reference_seen_s = auto.last_seen_s()
-        self._lost = False
         self.controller.reset()
 
     @property
@@ -653,6 +765,7 @@ class CompanionCore:
                 "accepted": e.accepted,
                 "rejected": e.rejected,
                 "out_of_sequence": e.out_of_sequence,
+                "rerun": e.rerun,
                 "invalid": e.invalid,
                 "reinitialisations": e.reinitialisations,
             },

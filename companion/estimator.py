@@ -27,23 +27,33 @@ measurement model docs/paper-notes.md fixes (Eqs. 7-9 as printed mix up B and H)
 Time: the filter's state has a time. A measurement carries its image time
 (the camera's latency is already behind it when it arrives); an update first
 predicts to that time with whatever dt it is, so missing frames are simply
-longer predictions, and a measurement older than the state is out of
-sequence: dropped and counted. :meth:`NeighbourEstimator.predicted`
-extrapolates to the controller's time without touching the filter. The
-observer's position and attitude passed to an update are those AT THE IMAGE
-TIME (the caller interpolates its own telemetry).
+longer predictions. A measurement older than the state (a link that delays
+with jitter reorders them) is used when it is within ``rerun_window_s``: the
+filter goes back to the state it had before the first later measurement,
+takes the late one and then the later ones again (exact, at the cost of a
+few updates; counted as ``rerun``); an older one is out of sequence, dropped
+and counted. :meth:`NeighbourEstimator.predicted` extrapolates to the
+controller's time without touching the filter. The observer's position and
+attitude passed to an update are those AT THE IMAGE TIME (the caller pairs
+them by time); a pose that had to be extrapolated comes with the variance it
+adds to the measurement's.
 
-Robustness: an innovation whose NIS ``y^T S^-1 y`` exceeds the gate is
-rejected (state and covariance stay as predicted) and counted; after a run of
-consecutive rejections the track is re-initialised from the next measurement.
-Measurements with non-finite values, non-positive range or standard
-deviations come from a peer and are counted and dropped, never raised.
+The track's lifecycle: it starts from ``start_detections`` detections
+spanning ``start_span_s``, fitted by least squares (``companion/track_start.py``:
+a velocity, not zero). An innovation whose NIS ``y^T S^-1 y`` exceeds the gate
+is rejected (state and covariance stay as predicted) and counted; only
+rejections that persist -- ``max_consecutive_rejections`` in a row spanning
+``restart_window_s`` of image time -- restart the track, which meanwhile
+goes on predicting (coasting) until the new one has started. Measurements
+with non-finite values, non-positive range or standard deviations come from
+a peer and are counted and dropped, never raised.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
@@ -51,6 +61,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from companion.track_start import Detection, TrackStart, fit_track_start
 from mavlink_dialect.telemetry import wrap_pi
 
 Vec3 = tuple[float, float, float]
@@ -193,14 +204,28 @@ class CameraMeasurement:
 
 @dataclass(frozen=True, slots=True)
 class EstimatorParams:
-    """Gating, re-initialisation and start-up of the estimator."""
+    """Gating, the track's lifecycle and the re-run window of the estimator."""
 
     nis_gate: float = NIS_GATE_3DOF_999
     """Reject a measurement whose NIS exceeds this (chi-square, 3 dof)."""
     max_consecutive_rejections: int = 10
-    """After this many rejections in a row, re-initialise from the next measurement."""
+    """A restart needs at least this many rejections in a row..."""
+    restart_window_s: float = 0.0
+    """...spanning at least this long in image time: persistent inconsistency, not the
+    burst a few mispaired or jittered measurements make (0: the count alone decides)."""
     initial_velocity_std_m_s: float = 10.0
-    """1-sigma of each velocity component of a new track (its mean is zero), m/s."""
+    """1-sigma of each velocity component of a new track's prior (its mean is zero), m/s."""
+    start_detections: int = 1
+    """Detections a new track is fitted through (``companion/track_start.py``); 1: it
+    starts from its first detection at zero velocity, as the paper's filter."""
+    start_span_s: float = 0.0
+    """...which must span at least this long in image time (more than one detection)."""
+    start_window_s: float = 0.5
+    """Detections older than this before the newest are not used to start a track."""
+    rerun_window_s: float = 0.0
+    """A measurement older than the filter's state by at most this is used: the filter
+    goes back to the state before it and runs the later measurements again. Older ones
+    are dropped as out of sequence (0: every older measurement is)."""
 
     def __post_init__(self) -> None:
         if not self.nis_gate > 0.0:
@@ -211,19 +236,29 @@ class EstimatorParams:
             self.initial_velocity_std_m_s > 0.0 and math.isfinite(self.initial_velocity_std_m_s)
         ):
             raise ValueError("initial_velocity_std_m_s must be positive and finite")
+        if self.start_detections < 1:
+            raise ValueError("start_detections must be at least 1")
+        for name in ("restart_window_s", "start_span_s", "start_window_s", "rerun_window_s"):
+            value = getattr(self, name)
+            if not (value >= 0.0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite and not negative")
+        if self.start_span_s > self.start_window_s:
+            raise ValueError("start_span_s must not exceed start_window_s")
 
 
 class UpdateOutcome(enum.Enum):
     """What an update did with a measurement."""
 
     INITIALISED = "initialised"
-    """Started (or restarted) the track from this measurement."""
+    """Started (or restarted) the track with this measurement."""
+    STARTING = "starting"
+    """Kept to start a track with (``start_detections`` are not there yet)."""
     ACCEPTED = "accepted"
     """Predicted to the image time and corrected."""
     REJECTED = "rejected"
     """Predicted to the image time; the innovation failed the gate."""
     OUT_OF_SEQUENCE = "out_of_sequence"
-    """Older than the filter's state: dropped."""
+    """Older than the filter's state by more than the re-run window: dropped."""
     INVALID = "invalid"
     """Non-finite values or non-positive range or stds: dropped."""
 
@@ -237,11 +272,13 @@ class EstimatorCounters:
     rejected: int
     """Measurements rejected by the innovation gate."""
     out_of_sequence: int
-    """Measurements older than the state, dropped."""
+    """Measurements older than the state by more than the re-run window, dropped."""
+    rerun: int
+    """Measurements older than the state used by running the later ones again."""
     invalid: int
     """Malformed measurements, dropped."""
     reinitialisations: int
-    """Track restarts after consecutive rejections (the first start not counted)."""
+    """Track restarts after persistent rejections (the first start not counted)."""
     consecutive_rejections: int
     """Rejections since the last accepted measurement or (re)start."""
 
@@ -502,6 +539,22 @@ def _valid(m: CameraMeasurement) -> bool:
     )
 
 
+@dataclass(frozen=True, slots=True)
+class _Used:
+    """A measurement the filter took, and the filter as it was just before: what a
+    measurement older than it needs to run again from there."""
+
+    m: CameraMeasurement
+    observer: tuple[Vec3, float, float]
+    """Position, chi, gamma at the image time."""
+    pose_variance: Vec3
+    time_s: float
+    x: FloatArray
+    P: FloatArray
+    consecutive_rejections: int
+    rejecting_since_s: float | None
+
+
 class NeighbourEstimator:
     """Tracks one neighbour; time is always an argument."""
 
@@ -521,13 +574,19 @@ class NeighbourEstimator:
         self._cache: dict[int, tuple[FloatArray, FloatArray]] = {}
         self._time_s: float | None = None
         self._restart_pending = False
+        self._starting: list[Detection] = []
+        """Detections a new track will be fitted through."""
+        self._used: deque[_Used] = deque()
+        """What the filter took within the re-run window, oldest first."""
         self._last_nis = math.nan
         self._accepted = 0
         self._rejected = 0
         self._out_of_sequence = 0
+        self._rerun = 0
         self._invalid = 0
         self._reinitialisations = 0
         self._consecutive_rejections = 0
+        self._rejecting_since_s: float | None = None
 
     @property
     def model(self) -> ProcessModel:
@@ -536,12 +595,12 @@ class NeighbourEstimator:
 
     @property
     def initialised(self) -> bool:
-        """Whether a track exists (the first measurement was seen)."""
+        """Whether a track exists (it has started)."""
         return self._time_s is not None
 
     @property
     def time_s(self) -> float | None:
-        """Time of the filter's state, s; None before the first measurement."""
+        """Time of the filter's state, s; None before the track starts."""
         return self._time_s
 
     @property
@@ -561,13 +620,14 @@ class NeighbourEstimator:
             accepted=self._accepted,
             rejected=self._rejected,
             out_of_sequence=self._out_of_sequence,
+            rerun=self._rerun,
             invalid=self._invalid,
             reinitialisations=self._reinitialisations,
             consecutive_rejections=self._consecutive_rejections,
         )
 
     def estimate(self) -> NeighbourEstimate | None:
-        """The state at the filter's own time; None before the first measurement."""
+        """The state at the filter's own time; None before the track starts."""
         if self._time_s is None:
             return None
         return self._estimate(self._time_s, self._ekf.x, self._ekf.P.copy())
@@ -590,8 +650,12 @@ class NeighbourEstimator:
         observer_pos_ned_m: Vec3,
         observer_chi_rad: float,
         observer_gamma_rad: float,
+        pose_variance: Vec3 = (0.0, 0.0, 0.0),
     ) -> UpdateOutcome:
-        """Use one measurement; the observer's pose is the one at ``m.image_time_s``."""
+        """Use one measurement; the observer's pose is the one at ``m.image_time_s``.
+        ``pose_variance``: what the pose's own uncertainty adds to the measurement's
+        variances (range m^2, azimuth and elevation rad^2), for a pose extrapolated
+        rather than interpolated."""
         isfinite = math.isfinite
         ox, oy, oz = observer_pos_ned_m
         if not (
@@ -601,19 +665,44 @@ class NeighbourEstimator:
             and isfinite(oz)
             and isfinite(observer_chi_rad)
             and isfinite(observer_gamma_rad)
+            and all(isfinite(v) and v >= 0.0 for v in pose_variance)
         ):
             self._invalid += 1
             return UpdateOutcome.INVALID
+        observer = (observer_pos_ned_m, observer_chi_rad, observer_gamma_rad)
         if self._time_s is not None and m.image_time_s < self._time_s:
-            self._out_of_sequence += 1
-            return UpdateOutcome.OUT_OF_SEQUENCE
-        if self._time_s is None or self._restart_pending:
-            if self._restart_pending:
-                self._reinitialisations += 1
-            self._initialise(m, observer_pos_ned_m, observer_chi_rad, observer_gamma_rad)
-            return UpdateOutcome.INITIALISED
+            if not self._restart_pending:
+                return self._rerun_from(m, observer, pose_variance)
+            if m.image_time_s < self._time_s - self._params.rerun_window_s:
+                self._out_of_sequence += 1
+                return UpdateOutcome.OUT_OF_SEQUENCE
+        return self._apply(m, observer, pose_variance, counted=True)
 
+    def _apply(
+        self,
+        m: CameraMeasurement,
+        observer: tuple[Vec3, float, float],
+        pose_variance: Vec3,
+        counted: bool,
+    ) -> UpdateOutcome:
+        """Start the track with ``m`` or update it (``counted``: the first time ``m`` is
+        seen, not a run again)."""
+        if self._time_s is None or self._restart_pending:
+            return self._start_with(m, observer, pose_variance, counted)
         ekf = self._ekf
+        if self._params.rerun_window_s > 0.0:
+            self._used.append(
+                _Used(
+                    m,
+                    observer,
+                    pose_variance,
+                    self._time_s,
+                    ekf.x,
+                    ekf.P,
+                    self._consecutive_rejections,
+                    self._rejecting_since_s,
+                )
+            )
         dt = m.image_time_s - self._time_s
         if dt > 0.0:
             ekf.F, ekf.Q = self._transition(dt)
@@ -621,6 +710,7 @@ class NeighbourEstimator:
             self._time_s = m.image_time_s
         x_pred, p_pred = ekf.x, ekf.P
 
+        (ox, oy, oz), observer_chi_rad, observer_gamma_rad = observer
         px, py, pz = self._pos_idx
         state = x_pred[:, 0].tolist()
         rel = (state[px] - ox, state[py] - oy, state[pz] - oz)
@@ -630,8 +720,10 @@ class NeighbourEstimator:
             hx[row, 0] = h[row]
             H[row, px], H[row, py], H[row, pz] = jac[row]
         z[0, 0], z[1, 0], z[2, 0] = m.range_m, m.azimuth_rad, m.elevation_rad
-        R[0, 0] = m.range_std_m**2
-        R[1, 1] = R[2, 2] = m.angle_std_rad**2
+        angle_var = m.angle_std_rad**2
+        R[0, 0] = m.range_std_m**2 + pose_variance[0]
+        R[1, 1] = angle_var + pose_variance[1]
+        R[2, 2] = angle_var + pose_variance[2]
         ekf.update_linearised(z, H, R, hx, _wrapped_residual)
 
         nis = _quadratic_form(ekf.y[:, 0].tolist(), ekf.SI.tolist())
@@ -639,14 +731,50 @@ class NeighbourEstimator:
         if not nis <= self._params.nis_gate:  # a NaN NIS fails the gate too
             # update assigns new arrays, so the predicted ones are intact.
             ekf.x, ekf.P = x_pred, p_pred
-            self._rejected += 1
+            self._rejected += counted
             self._consecutive_rejections += 1
-            if self._consecutive_rejections >= self._params.max_consecutive_rejections:
+            if self._rejecting_since_s is None:
+                self._rejecting_since_s = m.image_time_s
+            params = self._params
+            if (
+                self._consecutive_rejections >= params.max_consecutive_rejections
+                and m.image_time_s - self._rejecting_since_s >= params.restart_window_s
+            ):
                 self._restart_pending = True
+                self._starting = []
             return UpdateOutcome.REJECTED
-        self._accepted += 1
+        self._accepted += counted
         self._consecutive_rejections = 0
+        self._rejecting_since_s = None
         return UpdateOutcome.ACCEPTED
+
+    def _rerun_from(
+        self, m: CameraMeasurement, observer: tuple[Vec3, float, float], pose_variance: Vec3
+    ) -> UpdateOutcome:
+        """``m`` is older than the state: go back to the filter as it was before the first
+        measurement later than ``m``, take ``m``, and take the later ones again."""
+        assert self._time_s is not None
+        used = self._used
+        window = self._params.rerun_window_s
+        while used and used[0].m.image_time_s < self._time_s - window:
+            used.popleft()
+        later = next((i for i, u in enumerate(used) if u.m.image_time_s > m.image_time_s), None)
+        if later is None or used[later].time_s > m.image_time_s:
+            self._out_of_sequence += 1
+            return UpdateOutcome.OUT_OF_SEQUENCE
+        again = [used.pop() for _ in range(len(used) - later)][::-1]
+        first = again[0]
+        self._time_s = first.time_s
+        self._ekf.x, self._ekf.P = first.x, first.P
+        self._consecutive_rejections = first.consecutive_rejections
+        self._rejecting_since_s = first.rejecting_since_s
+        self._rerun += 1
+        outcome = self._apply(m, observer, pose_variance, counted=True)
+        last_nis = self._last_nis
+        for u in again:
+            self._apply(u.m, u.observer, u.pose_variance, counted=False)
+        self._last_nis = last_nis
+        return outcome
 
     def _transition(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
         key = round(dt_s / _DT_QUANTUM_S)
@@ -659,24 +787,71 @@ class NeighbourEstimator:
             self._cache[key] = cached
         return cached
 
-    def _initialise(
-        self, m: CameraMeasurement, observer_pos_ned_m: Vec3, chi_rad: float, gamma_rad: float
-    ) -> None:
+    def _start_with(
+        self,
+        m: CameraMeasurement,
+        observer: tuple[Vec3, float, float],
+        pose_variance: Vec3,
+        counted: bool,
+    ) -> UpdateOutcome:
+        """Keep ``m`` for the new track; start it once the detections suffice."""
+        observer_pos_ned_m, chi_rad, gamma_rad = observer
         pos, jac = inverse_measurement(
             m.range_m, m.azimuth_rad, m.elevation_rad, observer_pos_ned_m, chi_rad, gamma_rad
         )
         j = np.array(jac)
-        r = np.diag([m.range_std_m**2, m.angle_std_rad**2, m.angle_std_rad**2])
-        x = np.zeros((self._model.dim, 1))
-        for i, value in zip(self._pos_idx, pos, strict=True):
-            x[i, 0] = value
-        self._ekf.x = x
-        self._ekf.P = self._model.initial_covariance(
-            j @ r @ j.T, self._params.initial_velocity_std_m_s
+        angle_var = m.angle_std_rad**2
+        r = np.diag(
+            [
+                m.range_std_m**2 + pose_variance[0],
+                angle_var + pose_variance[1],
+                angle_var + pose_variance[2],
+            ]
         )
-        self._time_s = m.image_time_s
+        params = self._params
+        starting = self._starting
+        starting.append(Detection(m.image_time_s, pos, j @ r @ j.T))
+        newest = max(d.image_time_s for d in starting)
+        starting[:] = [d for d in starting if d.image_time_s >= newest - params.start_window_s]
+        span = newest - min(d.image_time_s for d in starting)
+        # image times come in microseconds: a span a rounding short of the bound is there
+        if params.start_detections > 1 and (
+            len(starting) < params.start_detections or span < params.start_span_s - 1e-7
+        ):
+            return UpdateOutcome.STARTING
+        if params.start_detections == 1:
+            start = TrackStart(
+                m.image_time_s,
+                pos,
+                (0.0, 0.0, 0.0),
+                _pos_vel_covariance(j @ r @ j.T, params.initial_velocity_std_m_s),
+            )
+        else:
+            start = fit_track_start(starting, params.initial_velocity_std_m_s)
+        self._initialise(start)
+        return UpdateOutcome.INITIALISED
+
+    def _initialise(self, start: TrackStart) -> None:
+        if self._restart_pending:
+            self._reinitialisations += 1
+        x = np.zeros((self._model.dim, 1))
+        p = self._model.initial_covariance(
+            start.covariance[:3, :3], self._params.initial_velocity_std_m_s
+        )
+        indices = (*self._pos_idx, *self._vel_idx)
+        for i, value in zip(indices, (*start.pos_ned_m, *start.vel_ned_m_s), strict=True):
+            x[i, 0] = value
+        for a, ia in enumerate(indices):
+            for b, ib in enumerate(indices):
+                p[ia, ib] = start.covariance[a, b]
+        self._ekf.x = x
+        self._ekf.P = p
+        self._time_s = start.time_s
         self._restart_pending = False
+        self._starting = []
+        self._used.clear()
         self._consecutive_rejections = 0
+        self._rejecting_since_s = None
 
     def _estimate(self, time_s: float, x: FloatArray, p: FloatArray) -> NeighbourEstimate:
         """Package a state and a covariance the caller owns (it is not copied)."""
@@ -695,3 +870,11 @@ class NeighbourEstimator:
             vel_cov_trace_m2_s2=variances[vx] + variances[vy] + variances[vz],
             accel_ned_m_s2=None if acc is None else (state[acc[0]], state[acc[1]], state[acc[2]]),
         )
+
+
+def _pos_vel_covariance(position_cov_m2: FloatArray, velocity_std_m_s: float) -> FloatArray:
+    """Position block as given, velocity ``std^2 I``, no cross terms (6 x 6)."""
+    p = np.zeros((6, 6))
+    p[:3, :3] = position_cov_m2
+    p[3, 3] = p[4, 4] = p[5, 5] = velocity_std_m_s**2
+    return p

@@ -70,6 +70,7 @@ class NeighbourTracks:
         own_chi_rad: float,
         own_gamma_rad: float,
         protect: Collection[int],
+        pose_variance: Vec3 = (0.0, 0.0, 0.0),
     ) -> UpdateOutcome | None:
         """Measure ``sysid``'s track (made, or restarted if stale, first); None when a new
         track has no room (``max_tracks``, ``protect``: tracks never given up)."""
@@ -84,13 +85,16 @@ class NeighbourTracks:
             track.estimator = self._new()
             track.last_seen_s = track.seen_since_s = None
             self.restarted += 1
-        outcome = track.estimator.update(measurement, own_pos_ned_m, own_chi_rad, own_gamma_rad)
+        outcome = track.estimator.update(
+            measurement, own_pos_ned_m, own_chi_rad, own_gamma_rad, pose_variance
+        )
         if outcome in (UpdateOutcome.ACCEPTED, UpdateOutcome.INITIALISED):
             last = track.last_seen_s
             if last is None or time_s - last > self._gap_s:
                 track.seen_since_s = time_s
-            track.last_seen_s = time_s
-            track.range_m = measurement.range_m
+            if last is None or time_s >= last:  # a late one, used by a re-run, is not news
+                track.last_seen_s = time_s
+                track.range_m = measurement.range_m
         return outcome
 
     def _drop_oldest(self, time_s: float, protect: Collection[int]) -> bool:

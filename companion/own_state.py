@@ -9,17 +9,26 @@ the formation's home (``mavlink_dialect.geodesy``): separate autopilots have
 separate local origins, but one globe. Its resolution is ~1 cm in position
 and 1 cm/s in velocity. An autopilot without a position yet sends lat = lon
 = 0 (ArduPilot's GCS_Common send_global_position_int sends whatever
-location it has); such a position is refused. A short history
+location it has); such a position is refused.
+
+Telemetry is ordered by its ``time_boot_ms``, not by arrival: a datagram a
+link delivers late is still a sample of the past and goes into the history in
+its place (``late_used``; with its ATTITUDE of the same stamp), while the
+latest state only moves forward; one that repeats a stamp already taken is a
+duplicate (``duplicates``). A short history
 gives the vehicle's pose at a camera image's time: positions by cubic
 Hermite interpolation through the velocities, angles linearly (course
 unwrapped); past the newest state, positions are extrapolated with its
 velocity and the angles with the body rates of its ATTITUDE
 (``chidot = r cos g - p sin g``, ``gammadot = q`` for a body frame without
-bank). Poses are the body frame's (ATTITUDE's yaw and pitch): the camera's.
+bank), or -- :func:`extrapolated_pose` -- with the companion's own commands
+since then, and the variance that adds. Poses are the body frame's
+(ATTITUDE's yaw and pitch): the camera's.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -30,6 +39,8 @@ from mavlink_dialect.geodesy import geodetic_to_ned
 from mavlink_dialect.telemetry import OwnState, own_state, wrap_pi
 
 Vec3 = tuple[float, float, float]
+_MAX_LATE_HALVES = 16
+"""Late positions or attitudes kept waiting for their other half."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,11 +82,17 @@ class OwnStateTracker:
         self._position: MavMessage | GlobalAsLocal | None = None
         self._attitude: MavMessage | None = None
         self._history: deque[tuple[float, OwnState]] = deque(maxlen=history)
+        self._late: dict[int, list[MavMessage | GlobalAsLocal | None]] = {}
+        """Late halves by stamp: [position, attitude], each waiting for the other."""
         self.latest: OwnState | None = None
         self.refused = 0
         self.out_of_order = 0
-        """Telemetry older than what was already taken (a link that reorders): dropped, a
-        stale sample being worse than none."""
+        """Late telemetry that could not be used: older than the history, or a half whose
+        other half never came."""
+        self.late_used = 0
+        """Late states (position and attitude of one stamp) put into the history."""
+        self.duplicates = 0
+        """Telemetry repeating a stamp already taken (a link that duplicates)."""
 
     def on_local_position(self, msg: MavMessage) -> OwnState | None:
         """Take a LOCAL_POSITION_NED; one with a non-finite field is refused (None, and
@@ -83,11 +100,7 @@ class OwnStateTracker:
         if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
             self.refused += 1
             return None
-        if _older(msg, self._position):
-            self.out_of_order += 1
-            return None
-        self._position = msg
-        return self._refresh()
+        return self._take_position(msg)
 
     def on_global_position(self, msg: MavMessage) -> OwnState | None:
         """Take a GLOBAL_POSITION_INT (needs ``home``); lat = lon = 0 is no position yet
@@ -96,10 +109,17 @@ class OwnStateTracker:
         if msg.lat == 0 and msg.lon == 0:
             self.refused += 1
             return None
-        if _older(msg, self._position):
-            self.out_of_order += 1
+        latest = self._position
+        if latest is not None and int(msg.time_boot_ms) <= int(latest.time_boot_ms):
+            return self._take_position(msg)  # duplicate or late: converted only if used
+        return self._take_position(global_to_local(msg, self.home))
+
+    def _take_position(self, msg: MavMessage | GlobalAsLocal) -> OwnState | None:
+        latest = self._position
+        if latest is not None and int(msg.time_boot_ms) <= int(latest.time_boot_ms):
+            self._take_late(msg, 0)
             return None
-        self._position = global_to_local(msg, self.home)
+        self._position = msg
         return self._refresh()
 
     def on_attitude(self, msg: MavMessage) -> OwnState | None:
@@ -107,11 +127,51 @@ class OwnStateTracker:
         if not _finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
             self.refused += 1
             return None
-        if _older(msg, self._attitude):
-            self.out_of_order += 1
+        latest = self._attitude
+        if latest is not None and int(msg.time_boot_ms) <= int(latest.time_boot_ms):
+            self._take_late(msg, 1)
             return None
         self._attitude = msg
         return self._refresh()
+
+    def _take_late(self, msg: MavMessage | GlobalAsLocal, half: int) -> None:
+        """A position (``half`` 0) or attitude (1) stamped at or before the latest."""
+        stamp = int(msg.time_boot_ms)
+        t = stamp / 1000.0
+        times = [entry[0] for entry in self._history]
+        at = bisect.bisect_left(times, t)
+        if at < len(times) and times[at] == t:
+            self.duplicates += 1
+            return
+        if not times or t < times[0]:
+            self.out_of_order += 1
+            return
+        halves = self._late.setdefault(stamp, [None, None])
+        if halves[half] is not None:
+            self.duplicates += 1
+            return
+        halves[half] = msg
+        position, attitude = halves
+        if position is None or attitude is None:
+            if len(self._late) > _MAX_LATE_HALVES:
+                oldest = min(self._late)
+                del self._late[oldest]
+                self.out_of_order += 1
+            return
+        del self._late[stamp]
+        if isinstance(position, GlobalAsLocal) or self.home is None:
+            local = position
+        else:
+            local = global_to_local(position, self.home)
+        history = self._history
+        if len(history) == history.maxlen:
+            history.popleft()
+            at -= 1
+            if at < 0:
+                self.out_of_order += 1
+                return
+        history.insert(at, (t, own_state(local, attitude)))
+        self.late_used += 1
 
     def complete_stamp_ms(self) -> int | None:
         """``time_boot_ms`` shared by the latest position and attitude, if they share one."""
@@ -119,6 +179,10 @@ class OwnStateTracker:
             return None
         stamp = int(self._position.time_boot_ms)
         return stamp if stamp == int(self._attitude.time_boot_ms) else None
+
+    def newest_time_s(self) -> float | None:
+        """The time up to which poses are interpolated, not extrapolated (None: no state)."""
+        return self._history[-1][0] if self._history else None
 
     def _refresh(self) -> OwnState | None:
         if self._position is None or self._attitude is None:
@@ -170,12 +234,6 @@ class OwnStateTracker:
         )
 
 
-def _older(msg: MavMessage, latest: MavMessage | GlobalAsLocal | None) -> bool:
-    """``msg`` is stamped before ``latest`` (an autopilot restart, whose stamps start
-    again from zero, is the caller's to detect first)."""
-    return latest is not None and int(msg.time_boot_ms) < int(latest.time_boot_ms)
-
-
 def _finite(a: float, b: float, c: float, d: float, e: float, f: float) -> bool:
     isfinite = math.isfinite
     return (
@@ -209,3 +267,89 @@ def _interpolate(a: tuple[float, OwnState], b: tuple[float, OwnState], time_s: f
     chi = s0.body_yaw_rad + u * wrap_pi(s1.body_yaw_rad - s0.body_yaw_rad)
     gamma = s0.body_pitch_rad + u * (s1.body_pitch_rad - s0.body_pitch_rad)
     return Pose(pos, chi, gamma)
+
+
+class PoseGuess(NamedTuple):
+    """A pose extrapolated past the newest telemetry, and how uncertain that makes it."""
+
+    pose: Pose
+    position_var_m2: float
+    """Variance of each position component, m^2."""
+    angle_var_rad2: float
+    """Variance of the yaw and of the pitch, rad^2."""
+
+
+class CommandHistory:
+    """The accelerations this companion commanded (velocity frame: a_x along, a_y pitching,
+    a_z turning, Eq. 1), by the vehicle time of the step each answered."""
+
+    def __init__(self, length: int = 64) -> None:
+        self._times: deque[float] = deque(maxlen=length)
+        self._accels: deque[Vec3] = deque(maxlen=length)
+
+    def record(self, time_s: float, accel_m_s2: Vec3) -> None:
+        """The command answering the step at ``time_s`` (a step repeated replaces it)."""
+        if self._times and time_s <= self._times[-1]:
+            if time_s < self._times[-1]:
+                return
+            self._accels[-1] = accel_m_s2
+            return
+        self._times.append(time_s)
+        self._accels.append(accel_m_s2)
+
+    def segments(self, t0_s: float, t1_s: float) -> list[tuple[float, float, Vec3]]:
+        """(start, end, command) pieces covering [t0, t1], each the command in force then
+        (none before the first: zero)."""
+        times, accels = self._times, self._accels
+        i = bisect.bisect_right(times, t0_s) - 1
+        out: list[tuple[float, float, Vec3]] = []
+        start = t0_s
+        while start < t1_s:
+            nxt = times[i + 1] if i + 1 < len(times) else math.inf
+            end = min(t1_s, nxt)
+            out.append((start, end, accels[i] if i >= 0 else (0.0, 0.0, 0.0)))
+            start, i = end, i + 1
+        return out
+
+
+EXTRAPOLATION_STEP_S = 0.005
+"""Integration step of :func:`extrapolated_pose`."""
+
+
+def extrapolated_pose(
+    state: OwnState,
+    time_s: float,
+    commands: CommandHistory,
+    v_min_m_s: float,
+    accel_sigma_m_s2: float,
+) -> PoseGuess:
+    """The pose at ``time_s`` after ``state``, flown with the commands in force (Eq. 1:
+    ``vdot = a_x``, ``chidot = a_z / v``, ``gammadot = -a_y / v``; the body frame turns
+    with the course), and its variance if the vehicle flew anything within
+    ``accel_sigma_m_s2`` of them: ``(a dt^2 / 2)^2`` in position, ``(a dt / v)^2`` in angle."""
+    t0 = state.time_boot_ms / 1000.0
+    x, y, z = state.pos_ned_m
+    v, chi, gamma = state.speed_m_s, state.chi_rad, state.gamma_rad
+    for start, end, (a_x, a_y, a_z) in commands.segments(t0, time_s):
+        t = start
+        while t < end - 1e-12:
+            h = min(EXTRAPOLATION_STEP_S, end - t)
+            speed = max(v, v_min_m_s)
+            horizontal = v * math.cos(gamma)
+            x += horizontal * math.cos(chi) * h
+            y += horizontal * math.sin(chi) * h
+            z -= v * math.sin(gamma) * h
+            v = max(0.0, v + a_x * h)
+            chi += a_z / speed * h
+            gamma -= a_y / speed * h
+            t += h
+    dt = max(0.0, time_s - t0)
+    turned = chi - state.chi_rad
+    pitched = gamma - state.gamma_rad
+    position_sigma = 0.5 * accel_sigma_m_s2 * dt * dt
+    angle_sigma = accel_sigma_m_s2 * dt / max(state.speed_m_s, v_min_m_s)
+    return PoseGuess(
+        Pose((x, y, z), state.body_yaw_rad + turned, state.body_pitch_rad + pitched),
+        position_sigma**2,
+        angle_sigma**2,
+    )

@@ -142,7 +142,10 @@ def test_lockstep_answers_each_step_with_one_setpoint_stamped_with_its_time() ->
     assert all((m.target_system, m.target_component) == (2, 1) for m in setpoints)
     statuses = ap.of_type("FORMATION_STATUS")
     assert [m.time_usec for m in statuses] == [k * 10_000 for k in range(20)]
-    assert {m.state for m in statuses} == {mavlink.FORMATION_STATE_TRACKING}
+    # the track starts from three detections spanning 0.02 s (estimator.start_detections,
+    # start_span_s: images at 0, 6, 16 and 26 ms), then tracks
+    assert [m.state for m in statuses[:3]] == [mavlink.FORMATION_STATE_NO_REFERENCE] * 3
+    assert {m.state for m in statuses[3:]} == {mavlink.FORMATION_STATE_TRACKING}
     assert all(m.get_srcComponent() == 191 for m in ap.sent)
 
 
@@ -203,9 +206,12 @@ def test_when_the_reference_disappears_it_coasts_then_flies_level() -> None:
     assert (30 + coasting_from) * DT - last_seen == pytest.approx(0.1, abs=DT + 1e-9)
     assert (30 + lost_from) * DT - last_seen == pytest.approx(0.6, abs=DT + 1e-9)
     assert set(states[lost_from:]) == {mavlink.FORMATION_STATE_LOST}
-    ap.frame(130 * DT)
-    ap.telemetry(130 * DT)
-    assert ap.of_type("FORMATION_STATUS")[-1].state == mavlink.FORMATION_STATE_TRACKING
+    # a new track starts from detections again (three, spanning 0.02 s)
+    for k in range(130, 133):
+        ap.frame(k * DT)
+        ap.telemetry(k * DT)
+        tracking = ap.of_type("FORMATION_STATUS")[-1].state == mavlink.FORMATION_STATE_TRACKING
+        assert tracking == (k == 132)
 
 
 def test_other_neighbours_foreign_packets_and_garbage_are_counted_and_dropped() -> None:
@@ -285,10 +291,12 @@ def test_a_leader_engaged_late_starts_its_path_then_with_path_time_origin_engage
 
 
 def test_real_time_sends_at_once_on_a_camera_frame_and_streams_at_the_control_rate() -> None:
-    core = CompanionCore(follower(lockstep=False))
+    core = CompanionCore(follower(lockstep=False, estimator={"start_detections": 1}))
     ap = Autopilot(core)
     ap.telemetry(0.0, now=100.0)
     assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 1  # first telemetry
+    ap.telemetry(0.01, now=100.0055)  # covers the next frames' image times
+    assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 1
     assert ap.frame(0.01, now=100.006)  # half a period after: a setpoint at once
     assert len(ap.of_type("SET_POSITION_TARGET_LOCAL_NED")) == 2
     assert ap.frame(0.012, now=100.008)  # too soon after the last one: estimator only
@@ -307,7 +315,7 @@ def test_real_time_sends_at_once_on_a_camera_frame_and_streams_at_the_control_ra
 
 
 def test_real_time_frames_drive_the_steps_even_when_they_come_just_after_the_timer() -> None:
-    core = CompanionCore(follower(lockstep=False))
+    core = CompanionCore(follower(lockstep=False, estimator={"start_detections": 1}))
     ap = Autopilot(core)
     ap.telemetry(0.0, now=100.0)  # a first step at 100.000
     frames = [100.0 + 0.0102 * (k + 1) for k in range(50)]  # each a little late for the timer

@@ -93,7 +93,7 @@ def state(core: CompanionCore) -> tuple[object, ...]:
         camera.messages_received,
         camera.frames_lost,
         dict(camera.error_counts),
-        [bytes(m.get_msgbuf()) for m in core._pending],
+        [bytes(m.get_msgbuf()) for m, _ in core._pending],
         core.take_outgoing(),
     )
 
@@ -129,6 +129,6 @@ def test_a_reference_detection_is_decoded_and_the_others_only_counted() -> None:
         for detected in (3, REFERENCE, 4)
     ]
     assert core.receive_camera(b"".join(frames), 0.0)
-    assert [m.detected_sysid for m in core._pending] == [REFERENCE]
+    assert [m.detected_sysid for m, _ in core._pending] == [REFERENCE]
     assert core.counters["camera_other_neighbours"] == 2
     assert core.camera.messages_received == 3
