@@ -113,6 +113,11 @@ class ControllerConfig(Model):
     reference's acceleration (the path's, or the estimator's), the differentiators
     unused (``companion/controller.py``). Followers need ``estimator.process_model:
     constant_acceleration``."""
+    delay_compensation: bool = True
+    """Act on where the vehicle and its reference will be when the command acts: the loop
+    delay measured from the autopilot's echo of the commands (``companion/loop_delay.py``),
+    the vehicle flown there with the commands already sent. With no echo (or no delay)
+    it acts on the telemetry as it is; in real time the telemetry's age is flown over."""
     command_filter: CommandFilterConfig | None = None
     """None: the paper's references; else the command filter (differentiators only: not
     with ``feedforward: acceleration``)."""

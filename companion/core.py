@@ -68,14 +68,15 @@ from companion.estimator import (
 )
 from companion.offsets import ReferenceFrameOffset
 from companion.outputs import OutputProfile, OutputStep, make_profile
-from companion.own_state import CommandHistory, OwnStateTracker, extrapolated_pose
+from companion.loop_delay import LoopDelay
+from companion.own_state import CommandHistory, OwnStateTracker, extrapolated_pose, fly_commands
 from companion.process_models import process_model
 from companion.trajectory import DesiredPath, Harmonic, Series
 from mavlink_dialect.codec import FrameFilter, MavCodec, MavMessage
 from mavlink_dialect.framing import HEADER_LEN, payload_offset
 from mavlink_dialect.generated import formation as mavlink
 from mavlink_dialect.ports import AUTOPILOT_COMPONENT_ID, COMPANION_COMPONENT_ID
-from mavlink_dialect.setpoint import velocity_frame_to_ned
+from mavlink_dialect.setpoint import TYPE_MASK_ACCEL_ONLY, velocity_frame_to_ned
 from mavlink_dialect.signing_keys import link_signing
 from mavlink_dialect.telemetry import OwnState, time_boot_ms
 
@@ -252,6 +253,7 @@ class CompanionCore:
         """Camera packets (with their arrival on the runner's clock) waiting for telemetry
         at or after their image time, so that the pose there is interpolated."""
         self._commands = CommandHistory()
+        self._loop_delay = LoopDelay(self.period_s)
         self._telemetry_period_s = 0.02
         """Measured interval between position stamps (smoothed), for the pairing wait."""
         self._waited: set[int] | frozenset[int] = _NONE_WAITED
@@ -360,6 +362,10 @@ class CompanionCore:
                 previous = self.own.latest
                 self.own.on_attitude(msg)
                 self._telemetry_arrived(previous, int(msg.time_boot_ms), now_s)
+            elif msg_type == "POSITION_TARGET_LOCAL_NED":
+                if msg.type_mask == TYPE_MASK_ACCEL_ONLY:
+                    accel = (float(msg.afx), float(msg.afy), float(msg.afz))
+                    self._loop_delay.echoed(msg.time_boot_ms / 1000.0, accel)
             elif msg_type == "HEARTBEAT":
                 if self._link_signed and not msg.get_signed():
                     # Accepted unsigned (a peer's presence), but no autopilot's state.
@@ -606,17 +612,24 @@ class CompanionCore:
         estimate: NeighbourEstimate | None = None
         output: ControlOutput | None = None
         desired_pos: tuple[float, float, float] | None = None
+        # The command acts lead_s after time_s: the vehicle and its reference are taken
+        # where they will be then (the vehicle flown with the commands already sent).
+        lead_s = self._loop_delay.delay_s() if self.config.controller.delay_compensation else 0.0
+        act_s = time_s + lead_s
+        own_args = _own(own)
+        if act_s > own.time_boot_ms / 1000.0 and self.config.controller.delay_compensation:
+            own_args = fly_commands(own, act_s, self._commands, self.config.limits.v_min_m_s)
         if self.path is not None:
-            path_time_s = self._path_time_s(time_s)
+            path_time_s = self._path_time_s(time_s) + lead_s
             point = self.path.at(path_time_s)
             output = step_leader(
-                self.controller, self.path, path_time_s, *_own(own), periods, point=point
+                self.controller, self.path, path_time_s, *own_args, periods, point=point
             )
             ref_pos, ref_vel = point.pos_ned_m, point.vel_ned_m_s
             desired_pos = ref_pos
         elif state in (mavlink.FORMATION_STATE_TRACKING, mavlink.FORMATION_STATE_COASTING):
             estimator_time = self.estimator.time_s or time_s
-            estimate = self.estimator.predicted(max(time_s, estimator_time))
+            estimate = self.estimator.predicted(max(act_s, estimator_time))
             assert estimate is not None
             ref_pos, ref_vel = estimate.pos_ned_m, estimate.vel_ned_m_s
             offset = self.config.offset_ned_m if self._auto is None else self._auto.offset_m
@@ -637,7 +650,7 @@ class CompanionCore:
                 rate = turned.rate_ned_m_s
                 ref_vel = (ref_vel[0] + rate[0], ref_vel[1] + rate[1], ref_vel[2] + rate[2])
             output = self.controller.step(
-                *_own(own),
+                *own_args,
                 ref_pos,
                 ref_vel,
                 offset,
@@ -671,6 +684,7 @@ class CompanionCore:
             self.engagement.in_mode,
         )
         answer = self.profile.step_frames(step, self.link)
+        self._loop_delay.sent(time_s, ned)
         solve_us = round((clock() - started) * 1e6) if clock else 0
         self.last_solve_time_us = solve_us
         status = self._status(time_s, state, ref_pos, ref_vel, estimate, output, accel, solve_us)
@@ -769,7 +783,14 @@ class CompanionCore:
                 "invalid": e.invalid,
                 "reinitialisations": e.reinitialisations,
             },
+            "loop_delay_s": round(self._loop_delay.delay_s(), 4),
+            "loop_delay_echoes": {
+                "matched": self._loop_delay.matched,
+                "unmatched": self._loop_delay.unmatched,
+            },
             "telemetry_refused": self.own.refused,
+            "telemetry_late_used": self.own.late_used,
+            "telemetry_duplicates": self.own.duplicates,
             "telemetry_out_of_order": self.own.out_of_order,
             **self.profile.counters(),
             **(

@@ -688,7 +688,7 @@ class NeighbourEstimator:
         """Start the track with ``m`` or update it (``counted``: the first time ``m`` is
         seen, not a run again)."""
         if self._time_s is None or self._restart_pending:
-            return self._start_with(m, observer, pose_variance, counted)
+            return self._start_with(m, observer, pose_variance)
         ekf = self._ekf
         if self._params.rerun_window_s > 0.0:
             self._used.append(
@@ -788,11 +788,7 @@ class NeighbourEstimator:
         return cached
 
     def _start_with(
-        self,
-        m: CameraMeasurement,
-        observer: tuple[Vec3, float, float],
-        pose_variance: Vec3,
-        counted: bool,
+        self, m: CameraMeasurement, observer: tuple[Vec3, float, float], pose_variance: Vec3
     ) -> UpdateOutcome:
         """Keep ``m`` for the new track; start it once the detections suffice."""
         observer_pos_ned_m, chi_rad, gamma_rad = observer

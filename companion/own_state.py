@@ -316,17 +316,12 @@ EXTRAPOLATION_STEP_S = 0.005
 """Integration step of :func:`extrapolated_pose`."""
 
 
-def extrapolated_pose(
-    state: OwnState,
-    time_s: float,
-    commands: CommandHistory,
-    v_min_m_s: float,
-    accel_sigma_m_s2: float,
-) -> PoseGuess:
-    """The pose at ``time_s`` after ``state``, flown with the commands in force (Eq. 1:
-    ``vdot = a_x``, ``chidot = a_z / v``, ``gammadot = -a_y / v``; the body frame turns
-    with the course), and its variance if the vehicle flew anything within
-    ``accel_sigma_m_s2`` of them: ``(a dt^2 / 2)^2`` in position, ``(a dt / v)^2`` in angle."""
+def fly_commands(
+    state: OwnState, time_s: float, commands: CommandHistory, v_min_m_s: float
+) -> tuple[Vec3, float, float, float]:
+    """Position, speed, course and flight-path angle at ``time_s`` after ``state``, flown
+    with the commands in force (Eq. 1: ``vdot = a_x``, ``chidot = a_z / v``,
+    ``gammadot = -a_y / v``, v guarded by ``v_min_m_s``)."""
     t0 = state.time_boot_ms / 1000.0
     x, y, z = state.pos_ned_m
     v, chi, gamma = state.speed_m_s, state.chi_rad, state.gamma_rad
@@ -343,13 +338,26 @@ def extrapolated_pose(
             chi += a_z / speed * h
             gamma -= a_y / speed * h
             t += h
-    dt = max(0.0, time_s - t0)
-    turned = chi - state.chi_rad
-    pitched = gamma - state.gamma_rad
+    return (x, y, z), v, chi, gamma
+
+
+def extrapolated_pose(
+    state: OwnState,
+    time_s: float,
+    commands: CommandHistory,
+    v_min_m_s: float,
+    accel_sigma_m_s2: float,
+) -> PoseGuess:
+    """The pose at ``time_s`` after ``state`` (:func:`fly_commands`; the body frame turns
+    with the course), and its variance if the vehicle flew anything within
+    ``accel_sigma_m_s2`` of the commands: ``(a dt^2 / 2)^2`` in position, ``(a dt / v)^2``
+    in angle."""
+    pos, _, chi, gamma = fly_commands(state, time_s, commands, v_min_m_s)
+    dt = max(0.0, time_s - state.time_boot_ms / 1000.0)
     position_sigma = 0.5 * accel_sigma_m_s2 * dt * dt
     angle_sigma = accel_sigma_m_s2 * dt / max(state.speed_m_s, v_min_m_s)
     return PoseGuess(
-        Pose((x, y, z), state.body_yaw_rad + turned, state.body_pitch_rad + pitched),
+        Pose(pos, state.body_yaw_rad + chi - state.chi_rad, state.body_pitch_rad + gamma - state.gamma_rad),
         position_sigma**2,
         angle_sigma**2,
     )

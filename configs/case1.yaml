@@ -43,12 +43,17 @@ controller:
     b: [0.5, 0.5, 0.5]
     rho: [5.0, 5.0, 5.0]
     boundary_layer: null
-  # Eq. (11) in the paper's form. The paper starts it at x1 = x2 = 0; started
-  # so, its first outputs are spikes of about R * n(0) (chi_d is about 1 rad)
-  # that saturate every input and, along case 3's four-deep chains, keep the
-  # last followers from settling for 12 s or more. It starts at its first input
-  # instead (x1 = n(0), x2 = 0); `initial: zero` is the paper's.
-  differentiator: {form: paper, R: 20.0, initial: first_input}
+  # Eq. (11) critically damped (x2dot = -R^2 (x1 - n) - 2 R x2, docs/paper-notes.md),
+  # not in the paper's printed form (damping 0.35): that one rings at ~28 rad/s on
+  # every jump of the estimated reference and, under delayed and lossy links,
+  # turned the estimate's noise into saturated inputs (configs/harsh-links.yaml:
+  # 14-41 % saturated with it, 2-8 % with this; the ideal figures are as good or
+  # better). The paper starts it at x1 = x2 = 0; started so, its first outputs are
+  # spikes of about R * n(0) (chi_d is about 1 rad) that saturate every input and,
+  # along case 3's four-deep chains, keep the last followers from settling for 12 s
+  # or more. It starts at its first input instead (x1 = n(0), x2 = 0); `initial:
+  # zero` is the paper's.
+  differentiator: {form: critical, R: 20.0, initial: first_input}
 
 estimator:
   process_model: constant_velocity

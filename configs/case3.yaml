@@ -70,6 +70,11 @@ controller:
 estimator:
   process_model: constant_velocity
   accel_sigma_m_s2: 2.0
+  # Tracks start from one detection at zero velocity, the paper's filter: its UAVs start
+  # at rest, where that is the truth, and a velocity fitted through the first few
+  # detections (the default, for UAVs that start in the air) only adds its noise along
+  # these chains (settling up to 1.1 s later, up to 20 % more saturation).
+  start_detections: 1
 
 camera:
   rate_hz: 100.0
