@@ -95,9 +95,10 @@ def run_sweep(
     workers: int = 1,
     scheduler: str | None = None,
     overrides: dict[str, Any] | None = None,
+    fixed: tuple[tuple[str, Any], ...] = (),
     terminal: TextIO = sys.stderr,
 ) -> SweepOutcome:
-    runs = sweep_runs(scenario_path, settings, seeds, overrides)
+    runs = sweep_runs(scenario_path, settings, seeds, overrides, fixed)
     spec = {
         "scenario": str(scenario_path.resolve()),
         "scenario_sha256": _digest(runs[0].data if runs else {}),
@@ -105,6 +106,7 @@ def run_sweep(
         "seeds": [seeds.start, seeds.stop],
         "mode": mode,
         "overrides": overrides or {},
+        "fixed": {key: value for key, value in fixed},
     }
     _check_spec(out_dir, spec)
     try:

@@ -16,8 +16,12 @@ def add_parsers(subparsers: Any) -> None:
         epilog="exit status: 0 every run ok, 1 some runs failed (rows with their errors), "
         "2 bad input",
     )
-    sweep.add_argument("scenario", metavar="SCENARIO")
-    sweep.add_argument("--seeds", required=True, metavar="A:B", help="seeds A..B-1, or N")
+    sweep.add_argument(
+        "scenario", metavar="SCENARIO", help="a scenario, or a sweep file (configs/sweeps/)"
+    )
+    sweep.add_argument(
+        "--seeds", metavar="A:B", help="seeds A..B-1, or N (a sweep file gives its own)"
+    )
     sweep.add_argument(
         "--set",
         dest="settings",
@@ -72,16 +76,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from formation.scenario import load_scenario_mapping
 
     require("formation sweep", "distributed", "pyarrow", "tqdm")
+    from formation.config_loading import load_mapping
     from formation.sweep import run_sweep
-    from formation.sweep_grid import parse_seeds, parse_setting
+    from formation.sweep_file import is_sweep_file, load_sweep_file
+    from formation.sweep_grid import Setting, parse_seeds, parse_setting
 
-    seeds = parse_seeds(args.seeds)
-    settings = [parse_setting(text) for text in args.settings]
+    scenario_path = Path(args.scenario)
+    settings: list[Setting] = []
+    fixed: tuple[tuple[str, object], ...] = ()
+    file_seeds = None
+    if is_sweep_file(load_mapping(scenario_path)):
+        spec = load_sweep_file(scenario_path)
+        scenario_path, file_seeds, fixed = spec.scenario_path, spec.seeds, spec.fixed
+        settings = list(spec.settings)
+    if args.seeds is None and file_seeds is None:
+        raise ConfigError("formation sweep: --seeds A:B is needed (a scenario has no seeds)")
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else file_seeds
+    assert seeds is not None
+    settings += [parse_setting(text) for text in args.settings]
     workers = args.workers if args.workers is not None else max(1, os.cpu_count() or 1)
     if workers < 1:
         raise ConfigError(f"--workers {workers}: at least 1")
-    scenario_path = Path(args.scenario)
     name = load_scenario_mapping(scenario_path).get("name", scenario_path.stem)
+    if fixed or file_seeds is not None:
+        name = Path(args.scenario).stem
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     out = Path(args.out) if args.out else Path("runs") / f"sweep-{name}-{stamp}"
     overrides = {"duration_s": args.duration} if args.duration is not None else {}
@@ -94,6 +112,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         workers=workers,
         scheduler=args.scheduler,
         overrides=overrides,
+        fixed=fixed,
     )
     lost = f", {outcome.lost} lost (run it again)" if outcome.lost else ""
     print(

@@ -5,8 +5,9 @@ the seeds of ``--seeds A:B``, each validated up front as a scenario.
   seeds); ``--seeds N`` is the one seed N.
 * ``KEY`` is a key path into the scenario (``camera.latency_s``,
   ``controller.outer.a``, ``vehicles[1].offset_ned_m``); mappings that are missing on
-  the way are made (a default section can be set). Each value is read as YAML
-  (``0.05``, ``true``, ``[1, 2, 3]``: commas inside brackets belong to the value).
+  the way are made (a default section can be set). Several paths joined by ``+``
+  (``links.uplink.loss+links.downlink.loss``) take the same value together. Each value
+  is read as YAML (``0.05``, ``true``, ``[1, 2, 3]``: commas inside brackets belong to the value).
 * Every cell is validated as ``formation run`` validates a scenario: one line naming
   the cell and the key path.
 
@@ -72,7 +73,8 @@ def parse_setting(text: str) -> Setting:
     key = key.strip()
     if not sep or not key or not values.strip():
         raise ConfigError(f"--set {text}: expected KEY=V1,V2,...")
-    _path(key, text)  # a well-formed key path
+    for part in key.split("+"):
+        _path(part, text)  # well-formed key paths
     if key == "seed":
         raise ConfigError(f"--set {text}: the seeds are --seeds A:B")
     parsed = []
@@ -152,6 +154,13 @@ def apply(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
     return out
 
 
+def apply_setting(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
+    """A copy of ``data`` with every path of ``key`` (``a.b+c.d``) set to ``value``."""
+    for part in key.split("+"):
+        data = apply(data, part, value)
+    return data
+
+
 def _text(value: Any) -> str:
     return json.dumps(value, sort_keys=True) if not isinstance(value, str) else value
 
@@ -166,11 +175,14 @@ def sweep_runs(
     settings: list[Setting],
     seeds: range,
     overrides: dict[str, Any] | None = None,
+    fixed: tuple[tuple[str, Any], ...] = (),
 ) -> list[SweepRun]:
     """Every run of the sweep, each cell validated (a ``ConfigError`` names the first
-    that is not a valid scenario)."""
+    that is not a valid scenario); ``fixed``: key paths set in every run (a sweep file's)."""
     base = load_scenario_mapping(scenario_path)
     base.update(overrides or {})
+    for key, value in fixed:
+        base = apply_setting(base, key, value)
     keys = [s.key for s in settings]
     if len(set(keys)) != len(keys):
         raise ConfigError("--set: a key is given twice")
@@ -179,7 +191,7 @@ def sweep_runs(
         cell = tuple(zip(keys, combination, strict=True))
         data = base
         for key, value in cell:
-            data = apply(data, key, value)
+            data = apply_setting(data, key, value)
         label = ", ".join(f"{k}={_text(v)}" for k, v in cell)
         where = f"{scenario_path} with {label}" if label else str(scenario_path)
         given = {key: OVERRIDE_FLAGS.get(key, key) for key in overrides or {}}

@@ -24,6 +24,7 @@ Mode = Literal["inmemory", "processes"]
 METRIC_COLUMNS = (
     "success",
     "formation_rms_m",
+    "worst_rms_m",
     "max_settle_s",
     "max_final_error_m",
     "max_error_m",
@@ -48,6 +49,7 @@ def summarise(metrics: dict[str, Any]) -> dict[str, Any]:
         # every UAV settles (below the threshold and stays there to the end)
         "success": all(s is not None for s in settles),
         "formation_rms_m": metrics.get("formation_rms_error_last_10s_m"),
+        "worst_rms_m": worst("rms_error_last_10s_m"),
         "max_settle_s": None if None in settles else max(settles),
         "max_final_error_m": worst("final_error_m"),
         "max_error_m": worst("max_error_m"),
