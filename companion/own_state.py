@@ -357,7 +357,11 @@ def extrapolated_pose(
     position_sigma = 0.5 * accel_sigma_m_s2 * dt * dt
     angle_sigma = accel_sigma_m_s2 * dt / max(state.speed_m_s, v_min_m_s)
     return PoseGuess(
-        Pose(pos, state.body_yaw_rad + chi - state.chi_rad, state.body_pitch_rad + gamma - state.gamma_rad),
+        Pose(
+            pos,
+            state.body_yaw_rad + chi - state.chi_rad,
+            state.body_pitch_rad + gamma - state.gamma_rad,
+        ),
         position_sigma**2,
         angle_sigma**2,
     )
