@@ -66,9 +66,9 @@ from companion.estimator import (
     NeighbourEstimator,
     UpdateOutcome,
 )
+from companion.loop_delay import LoopDelay
 from companion.offsets import ReferenceFrameOffset
 from companion.outputs import OutputProfile, OutputStep, make_profile
-from companion.loop_delay import LoopDelay
 from companion.own_state import CommandHistory, OwnStateTracker, extrapolated_pose, fly_commands
 from companion.process_models import process_model
 from companion.trajectory import DesiredPath, Harmonic, Series

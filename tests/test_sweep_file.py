@@ -61,7 +61,7 @@ def test_a_malformed_sweep_file_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="--seeds"):
         load_sweep_file(bad)
     bad.write_text("sweep:\n  scenario: s.yaml\n  seeds: '0:2'\n  axis: {dt_s: [0.01]}\n")
-    with pytest.raises(ConfigError, match="sweep.axes: missing"):
+    with pytest.raises(ConfigError, match=r"sweep\.axes: missing"):
         load_sweep_file(bad)
     result = subprocess.run(
         [sys.executable, "-m", "formation.cli", "sweep", str(bad)],
