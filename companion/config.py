@@ -159,13 +159,13 @@ class EstimatorConfig(Model):
     """Measurements with a larger normalised innovation squared are rejected (3 dof, 99.9%)."""
     reinit_after_rejections: int = Field(default=10, ge=1)
     """A restart of the filter needs at least this many rejections in a row..."""
-    restart_window_s: float = Field(default=0.5, ge=0, le=10)
+    restart_window_s: float = Field(default=0.1, ge=0, le=10)
     """...spanning at least this long (image time): persistent inconsistency, not a burst
     of jittered or mispaired measurements."""
     start_detections: int = Field(default=3, ge=1, le=100)
     """A track starts with a position and velocity fitted through this many detections
     (1: from its first detection at zero velocity, the paper's filter)..."""
-    start_span_s: float = Field(default=0.02, ge=0, le=5)
+    start_span_s: float = Field(default=0.05, ge=0, le=5)
     """...spanning at least this long (image time)."""
     rerun_window_s: float = Field(default=0.5, ge=0, le=5)
     """A measurement that arrives after later ones is used if it is at most this much older

@@ -57,7 +57,7 @@ estimator:
   # Tracks start from one detection at zero velocity, the paper's filter: its UAVs start
   # at rest, where that is the truth, and a velocity fitted through the first few
   # detections (the default, for UAVs that start in the air) only adds its noise along
-  # these chains (settling up to 1.1 s later, up to 20 % more saturation).
+  # these chains (case 3: settling up to 0.4 s later, up to a quarter more saturation).
   start_detections: 1
 
 camera:

@@ -107,7 +107,7 @@ controller:
     - 5.0
     boundary_layer: null
   differentiator:
-    form: paper
+    form: critical
     R: 20.0
     initial: first_input
 estimator:

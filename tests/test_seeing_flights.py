@@ -162,7 +162,7 @@ def test_the_wedge_holds_through_every_turn(flights: dict[str, tuple[Path, int, 
         assert np.all(e.error_m[e.t_s >= 0.95] < 1.0), v["sysid"]
     counters = json.loads((out / "counters.json").read_text())
     plant = counters.get("plant", counters)
-    assert plant["camera_occluded"] == 13_842  # UAV 4 sees the leader behind UAV 2
+    assert plant["camera_occluded"] == 13_852  # UAV 4 sees the leader behind UAV 2
     statuses = read_statuses(out / TLOG_FILE)
     for sysid in range(2, 7):  # every follower's reference in use, on the wire
         refs = set(statuses[sysid].reference_sysid.tolist())
