@@ -142,10 +142,10 @@ def test_lockstep_answers_each_step_with_one_setpoint_stamped_with_its_time() ->
     assert all((m.target_system, m.target_component) == (2, 1) for m in setpoints)
     statuses = ap.of_type("FORMATION_STATUS")
     assert [m.time_usec for m in statuses] == [k * 10_000 for k in range(20)]
-    # the track starts from three detections spanning 0.02 s (estimator.start_detections,
-    # start_span_s: images at 0, 6, 16 and 26 ms), then tracks
-    assert [m.state for m in statuses[:3]] == [mavlink.FORMATION_STATE_NO_REFERENCE] * 3
-    assert {m.state for m in statuses[3:]} == {mavlink.FORMATION_STATE_TRACKING}
+    # the track starts from detections spanning 0.05 s (estimator.start_detections,
+    # start_span_s: images at 0, 6, 16, ..., 56 ms: the seventh), then tracks
+    assert [m.state for m in statuses[:6]] == [mavlink.FORMATION_STATE_NO_REFERENCE] * 6
+    assert {m.state for m in statuses[6:]} == {mavlink.FORMATION_STATE_TRACKING}
     assert all(m.get_srcComponent() == 191 for m in ap.sent)
 
 
@@ -206,12 +206,12 @@ def test_when_the_reference_disappears_it_coasts_then_flies_level() -> None:
     assert (30 + coasting_from) * DT - last_seen == pytest.approx(0.1, abs=DT + 1e-9)
     assert (30 + lost_from) * DT - last_seen == pytest.approx(0.6, abs=DT + 1e-9)
     assert set(states[lost_from:]) == {mavlink.FORMATION_STATE_LOST}
-    # a new track starts from detections again (three, spanning 0.02 s)
-    for k in range(130, 133):
+    # a new track starts from detections again (spanning 0.05 s: the sixth)
+    for k in range(130, 136):
         ap.frame(k * DT)
         ap.telemetry(k * DT)
         tracking = ap.of_type("FORMATION_STATUS")[-1].state == mavlink.FORMATION_STATE_TRACKING
-        assert tracking == (k == 132)
+        assert tracking == (k == 135)
 
 
 def test_other_neighbours_foreign_packets_and_garbage_are_counted_and_dropped() -> None:

@@ -96,7 +96,9 @@ def test_a_camera_packet_before_its_telemetry_is_paired_with_the_interpolated_po
         vehicle.frame(t, now=now)  # image time t: newer than the newest telemetry (t - DT)
         vehicle.telemetry(t, now=now + 0.002)
     assert core.counters["camera_pose_extrapolated"] == 0
-    assert core.estimator.counters.accepted + 3 >= 59 - 1  # all but the start's
+    # every packet used: those that started the track, and then each one accepted
+    started = core.counters["measurements_starting"] + core.counters["measurements_initialised"]
+    assert core.estimator.counters.accepted + started == 59
     assert core.estimator.counters.rejected == 0
     # Extrapolated with the reported yaw rate the pose would be 0.03 rad off: the
     # reference 0.1 m to the side, and every packet rejected at the gate.
