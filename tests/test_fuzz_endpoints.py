@@ -163,7 +163,13 @@ def test_a_companion_survives_any_message_from_its_autopilot_or_camera(
     # camera port all but its own camera's bearings are foreign.
     counters = core.counters_dict()
     types = [m.get_type() for m in batch]
-    used = ("LOCAL_POSITION_NED", "ATTITUDE", "HEARTBEAT", "COMMAND_ACK")
+    used = (
+        "LOCAL_POSITION_NED",
+        "ATTITUDE",
+        "HEARTBEAT",
+        "COMMAND_ACK",
+        "POSITION_TARGET_LOCAL_NED",
+    )
     ignored = sum(n for k, n in counters.items() if k.startswith("ignored_") and isinstance(n, int))
     assert ignored == sum(t not in used for t in types)
     assert counters["telemetry_refused"] == sum(map(non_finite_pose, batch))
