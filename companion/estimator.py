@@ -806,7 +806,8 @@ class NeighbourEstimator:
         )
         params = self._params
         starting = self._starting
-        starting.append(Detection(m.image_time_s, pos, j @ r @ j.T))
+        pos_cov = j @ r @ j.T
+        starting.append(Detection(m.image_time_s, pos, pos_cov))
         newest = max(d.image_time_s for d in starting)
         starting[:] = [d for d in starting if d.image_time_s >= newest - params.start_window_s]
         span = newest - min(d.image_time_s for d in starting)
@@ -820,7 +821,7 @@ class NeighbourEstimator:
                 m.image_time_s,
                 pos,
                 (0.0, 0.0, 0.0),
-                _pos_vel_covariance(j @ r @ j.T, params.initial_velocity_std_m_s),
+                _pos_vel_covariance(pos_cov, params.initial_velocity_std_m_s),
             )
         else:
             start = fit_track_start(starting, params.initial_velocity_std_m_s)

@@ -80,12 +80,17 @@ def test_a_measurement_older_than_the_window_is_dropped() -> None:
     assert e.counters.rerun == 1
 
 
-def test_a_burst_of_rejections_shorter_than_the_window_does_not_restart() -> None:
+def tracked_for_0_3_s() -> tuple[NeighbourEstimator, float]:
+    """A track restarted only by 5 rejections spanning 0.3 s, fed 30 good detections; the
+    next image time."""
     e = estimator(max_consecutive_rejections=5, restart_window_s=0.3)
-    t = 0.0
-    for _ in range(30):
-        e.update(detection(t, target_at(t)), *OBSERVER)
-        t += 0.01
+    for k in range(30):
+        e.update(detection(0.01 * k, target_at(0.01 * k)), *OBSERVER)
+    return e, 0.30
+
+
+def test_a_burst_of_rejections_shorter_than_the_window_does_not_restart() -> None:
+    e, t = tracked_for_0_3_s()
     # 20 wild detections (0.2 s): every one rejected, and no restart
     for _ in range(20):
         assert e.update(detection(t, (2.0, 5.0, 1.0)), *OBSERVER) is UpdateOutcome.REJECTED
@@ -95,11 +100,7 @@ def test_a_burst_of_rejections_shorter_than_the_window_does_not_restart() -> Non
 
 
 def test_persistent_inconsistency_restarts_once_it_spans_the_window() -> None:
-    e = estimator(max_consecutive_rejections=5, restart_window_s=0.3)
-    t = 0.0
-    for _ in range(30):
-        e.update(detection(t, target_at(t)), *OBSERVER)
-        t += 0.01
+    e, t = tracked_for_0_3_s()
     moved = (2.0, 5.0, 1.0)  # the neighbour is elsewhere for good
     outcomes = []
     for _ in range(40):
